@@ -1,0 +1,1 @@
+"""The autonomous mission: scoring, trajectory trace, outputs of a run."""

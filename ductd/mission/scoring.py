@@ -1,0 +1,88 @@
+"""How well a simulated mission did: pure functions over the map, the trajectory and the world.
+
+These read the simulation's truth (the world's geometry, the true trajectory) and so are
+used only by ``ductd sim`` and the benchmarks, never by the robot's decisions.
+
+Explored fraction: the share of the reachable duct floor (``WorldGeometry.reachable_floor``
+for the robot's width, so branches it cannot enter and floor beyond holes and low bars do
+not count) that the final map holds as free. A map cell holding a wall also covers up to
+one cell of floor beside it, which no map at that resolution can call free; so the floor
+is first eroded by one cell at the walls, and the remainder is sampled on a fine lattice
+(a quarter cell), each sample looked up in the map (map frame = start pose).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from ..slam.grid import FREE, OccupancyGrid
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def world_to_map(xy_world: FloatArray, start_xyyaw: tuple[float, float, float]) -> FloatArray:
+    """World-frame points (n, 2) in the map frame (origin and x axis = the start pose)."""
+    sx, sy, syaw = start_xyyaw
+    c, s = math.cos(syaw), math.sin(syaw)
+    d = np.asarray(xy_world, dtype=np.float64) - (sx, sy)
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+def floor_samples(floor: BaseGeometry, resolution_m: float) -> FloatArray:
+    """Lattice points (n, 2) every quarter cell inside ``floor`` eroded by one cell."""
+    core = floor.buffer(-resolution_m, join_style="mitre")
+    if core.is_empty:
+        return np.zeros((0, 2))
+    step = resolution_m / 4.0
+    x0, y0, x1, y1 = core.bounds
+    xs = np.arange(x0 + step / 2, x1, step)
+    ys = np.arange(y0 + step / 2, y1, step)
+    gx, gy = np.meshgrid(xs, ys)
+    inside = shapely.contains_xy(core, gx, gy)
+    return np.column_stack([gx[inside], gy[inside]])
+
+
+def explored_fraction(
+    grid: OccupancyGrid,
+    floor_world: BaseGeometry,
+    start_xyyaw: tuple[float, float, float],
+) -> float:
+    """Share of the reachable floor (world frame) that ``grid`` (map frame) holds as free."""
+    samples = floor_samples(floor_world, grid.resolution_m)
+    if samples.shape[0] == 0:
+        return 1.0
+    cells = grid.cells_of(world_to_map(samples, start_xyyaw))
+    window = grid.full_window()
+    if window.values.size == 0:
+        return 0.0
+    trinary = grid.trinary(window)
+    ix = cells[:, 0] - window.ix0
+    iy = cells[:, 1] - window.iy0
+    ny, nx = trinary.shape
+    inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    free = np.zeros(samples.shape[0], dtype=bool)
+    free[inside] = trinary[iy[inside], ix[inside]] == FREE
+    return float(free.mean())
+
+
+def path_length_m(xy: FloatArray) -> float:
+    """Length of a polyline (n, 2)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.shape[0] < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
+
+
+def trajectory_csv(
+    t_s: FloatArray, estimate: FloatArray, truth: FloatArray
+) -> str:  # fmt: skip
+    """``t,x,y,yaw,gt_x,gt_y,gt_yaw`` rows (both poses in the map frame)."""
+    rows = np.column_stack([t_s, estimate, truth])
+    lines = ["t,x,y,yaw,gt_x,gt_y,gt_yaw"]
+    lines += [",".join(f"{v:.4f}" for v in row) for row in rows]
+    return "\n".join(lines) + "\n"
