@@ -3,6 +3,7 @@
 ductd sim [--world W] ...         the daemon with simulated twins over Zenoh
 ductd world check|draw|generate   world files
 ductd bench sim                   simulation speed benchmark
+ductd report RUN_DIR              the inspection report of a run (HTML)
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from .config import (
     resolve,
 )
 from .daemon import RunResult, run_daemon
+from .report import commands as report_commands
 from .slam import commands as slam_commands
 from .tasks.state import DaemonState
 
@@ -93,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", type=Path, required=True, help="world file to write")
 
     slam_commands.add_replay_parser(sub)
+    report_commands.add_report_parser(sub)
 
     bench = sub.add_parser("bench", help="benchmarks (print figures)")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
@@ -122,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _check_hardware(args)
         if args.command == "world":
             return _world(args)
+        if args.command == "report":
+            return report_commands.run_report(args)
         if args.command == "replay" or getattr(args, "bench_command", None) == "slam":
             return slam_commands.run(args)
         if args.command == "bench":
