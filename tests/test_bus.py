@@ -94,9 +94,13 @@ def test_every_topic_key_is_under_duct_robot() -> None:
 
 
 def test_shipped_zenoh_configs_are_loopback_without_multicast() -> None:
+    # the bench link's configs reach a cabled machine: tests/test_access_control.py
+    bench_link = {"zenoh-bench.json5", "zenoh-operator.json5"}
     for path in CONFIGS.glob("zenoh-*.json5"):
         config = load_zenoh_config(path)
         assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+        if path.name in bench_link:
+            continue
         for section in ("listen/endpoints", "connect/endpoints"):
             for endpoint in json.loads(config.get_json(section)):
                 assert endpoint.startswith(("tcp/127.0.0.1:", "unixsock-stream/")), endpoint
