@@ -5,9 +5,12 @@ The robot's recorder is tested against a stand-in ``picamera2`` package put into
 boundary, doing what picamera2 does there: an ``Output`` base class to subclass, an
 ``H264Encoder`` that stamps frames as picamera2's ``Encoder._timestamp`` does (microseconds
 from the first frame's ``SensorTimestamp``, the first kept in ``firsttimestamp``), and a
-``Picamera2`` whose ``start_recording``/``start_encoder`` deliver Annex-B H.264 access units
-(SPS + PPS + IDR on keyframes, every ``iperiod`` frames) on another thread. What it cannot
-show is the real encoder's bitstream or libcamera's timing.
+``Picamera2`` whose ``start_encoder`` delivers Annex-B H.264 access units (SPS + PPS + IDR
+on keyframes, every ``iperiod`` frames) on another thread while the camera is started, whose
+``capture_array("lores")`` returns YUV420 frames with padded rows, and which holds its camera
+exclusively (a second ``Picamera2`` of the same camera fails, as on the robot), so the tests
+show that the preview driver and the recorder share one. What it cannot show is the real
+encoder's bitstream, libcamera's timing or the sizes libcamera may adjust.
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ import pytest
 from PIL import Image
 
 from drivers.base import DeviceError
-from drivers.camera import CameraFrame
+from drivers.camera import Camera, CameraFrame
+from drivers.camera.picam import PiCamera, lores_grey
 from drivers.sim.config import SimConfig
 from drivers.sim.world import load_world
 from ductd.backends import SimBackend, Simulation, TaskContext
@@ -53,7 +57,7 @@ from ductd.video.index import (
     read_trajectory,
     trajectory_text,
 )
-from ductd.video.writer import H264Segments, PicameraRecorder, SimSegmentWriter
+from ductd.video.writer import H264Segments, PicameraRecorder, SimSegmentWriter, VideoWriter
 
 # ------------------------------------------------------------------------ the index
 
@@ -332,14 +336,25 @@ def test_sim_writer_continues_numbering_after_a_restart(tmp_path: Path) -> None:
 
 
 class FakePicamera2Library:
-    """A stand-in ``picamera2`` (see the module docstring): modules and behaviour."""
+    """A stand-in ``picamera2`` (see the module docstring): modules and behaviour.
+
+    As the real one, a camera is held by one ``Picamera2`` from its construction to its
+    ``close`` (a second one fails in ``__init__``), ``configure`` needs a stopped camera,
+    the lores stream must be YUV and no larger than main, frames flow (to encoders and
+    captures) only while it is started, and ``capture_array("lores")`` returns YUV420 as
+    ``height * 3 // 2`` rows of ``stride`` bytes (padding right of the picture). Where
+    picamera2 would wait for ever (a capture from a stopped camera), the stand-in raises.
+    """
 
     def __init__(self, *, frames: int, fps: float, sensor_start_s: float, lead_in: int = 0):
         self.frames = frames
         self.fps = fps
         self.sensor_start_ns = round(sensor_start_s * 1e9)
         self.lead_in = lead_in
-        self.cameras: list[Any] = []
+        self.cameras: list[Any] = []  # every Picamera2 that opened its camera
+        self.open_attempts = 0
+        self.held: set[int] = set()  # camera numbers an open Picamera2 holds
+        self.fail_capture = False
         self.emitted: list[tuple[bytes, bool, int]] = []  # (data, keyframe, sensor ns)
         self.done = threading.Event()
         self.modules = self._modules()
@@ -349,6 +364,15 @@ class FakePicamera2Library:
         if keyframe:
             return b"\0\0\0\x01\x67SPS" + b"\0\0\0\x01\x68PPS" + b"\0\0\0\x01\x65" + body
         return b"\0\0\0\x01\x41" + body
+
+    @staticmethod
+    def lores_frame(k: int, width: int, height: int, stride: int) -> np.ndarray:
+        """Frame ``k`` of the lores stream as ``capture_array`` returns it."""
+        yuv = np.full((height * 3 // 2, stride), 0xEE, dtype=np.uint8)  # 0xEE: padding
+        rows, cols = np.mgrid[0:height, 0:width]
+        yuv[:height, :width] = (3 * rows + 2 * cols + 7 * k) % 256
+        yuv[height:, :width] = 128  # U and V planes: no colour
+        return yuv
 
     def run_encoder(self, encoder: Any, output: Any) -> None:
         for k in range(self.frames):
@@ -385,52 +409,116 @@ class FakePicamera2Library:
                 self.bitrate, self.repeat, self.iperiod = bitrate, repeat, iperiod or 30
                 self.firsttimestamp: int | None = None
 
+        def stream(defaults: dict[str, Any], updates: Any) -> dict[str, Any] | None:
+            if updates is None:
+                return None
+            bad = set(updates) - {"format", "size"}
+            if bad:
+                raise ValueError(f"Bad key {bad}: valid stream configuration keys are format, size")
+            return defaults | dict(updates)
+
         class Picamera2:
-            def __init__(self) -> None:
+            def __init__(self, camera_num: int = 0) -> None:
+                library.open_attempts += 1
+                if camera_num in library.held:
+                    # libcamera's acquire fails: the camera is busy
+                    raise RuntimeError("Camera __init__ sequence did not complete.")
+                library.held.add(camera_num)
+                self.camera_num = camera_num
+                self.is_open = True
+                self.started = False
                 self.calls: list[str] = []
                 self.config: dict[str, Any] | None = None
-                self._thread: threading.Thread | None = None
-                self._output: Any = None
+                self.lores_captures = 0
+                self._encoders: dict[int, tuple[Any, Any, threading.Thread | None]] = {}
                 library.cameras.append(self)
 
             def create_video_configuration(self, main: Any = None, lores: Any = None,
-                                           controls: Any = None) -> dict[str, Any]:  # fmt: skip
-                return {"main": main, "lores": lores, "controls": controls}
+                                           controls: Any = None, **kwargs: Any
+                                           ) -> dict[str, Any]:  # fmt: skip
+                main_stream = stream({"format": "XBGR8888", "size": (1280, 720)}, main or {})
+                assert main_stream is not None
+                lores_stream = stream({"format": "YUV420", "size": main_stream["size"]}, lores)
+                limits = {"FrameDurationLimits": (33333, 33333)}
+                return {"use_case": "video", "main": main_stream, "lores": lores_stream,
+                        "controls": limits | dict(controls or {}), "encode": "main"}  # fmt: skip
 
             def configure(self, config: dict[str, Any]) -> None:
                 self.calls.append("configure")
+                if self.started:
+                    raise RuntimeError("Camera must be stopped before configuring")
+                config = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items()}
+                main, lores = config["main"], config["lores"]
+                if lores is not None:
+                    if lores["format"] not in ("YUV420", "YVU420"):
+                        raise RuntimeError("lores stream must be YUV")
+                    if any(s > m for s, m in zip(lores["size"], main["size"], strict=True)):
+                        raise RuntimeError("lores stream dimensions may not exceed main stream")
+                    lores["stride"] = -(-lores["size"][0] // 64) * 64  # rows padded to 64 B
+                main["stride"] = main["size"][0] * 4
                 self.config = config
 
-            def start_encoder(self, encoder: Any, output: Any) -> None:
+            def stream_configuration(self, name: str = "main") -> dict[str, Any]:
+                assert self.config is not None
+                return dict(self.config[name])
+
+            def start(self) -> None:
+                self.calls.append("start")
+                if self.config is None:
+                    raise RuntimeError("Camera has not been configured")
+                self.started = True
+                for key, (encoder, output, thread) in list(self._encoders.items()):
+                    if thread is None:
+                        self._encoders[key] = (encoder, output, self._run(encoder, output))
+
+            def stop(self) -> None:
+                self.calls.append("stop")
+                self.started = False
+
+            def capture_array(self, name: str = "main") -> np.ndarray:
+                if not self.started:
+                    raise RuntimeError("capture from a stopped camera (picamera2 would hang)")
+                if library.fail_capture:
+                    raise RuntimeError("Failed to queue a request")
+                assert self.config is not None
+                if self.config.get(name) is None:
+                    raise RuntimeError(f"Stream {name!r} is not defined")
+                assert name == "lores", "the stand-in only captures the lores stream"
+                lores = self.config["lores"]
+                self.lores_captures += 1
+                width, height = lores["size"]
+                return library.lores_frame(self.lores_captures, width, height, lores["stride"])
+
+            def start_encoder(self, encoder: Any = None, output: Any = None, pts: Any = None,
+                              quality: Any = None, name: Any = None) -> None:  # fmt: skip
                 self.calls.append("start_encoder")
-                self._begin(encoder, output)
-
-            def start_recording(self, encoder: Any, output: Any) -> None:
-                self.calls.append("start_recording")
-                self._begin(encoder, output)
-
-            def _begin(self, encoder: Any, output: Any) -> None:
+                if self.config is None:
+                    raise RuntimeError("Encode stream main was not defined")
                 encoder.firsttimestamp = None
                 output.start()
-                self._output = output
-                self._thread = threading.Thread(target=library.run_encoder, args=(encoder, output))
-                self._thread.start()
+                thread = self._run(encoder, output) if self.started else None
+                self._encoders[id(encoder)] = (encoder, output, thread)
 
-            def _end(self) -> None:
-                assert self._thread is not None
-                self._thread.join()
-                self._output.stop()
+            def _run(self, encoder: Any, output: Any) -> threading.Thread:
+                thread = threading.Thread(target=library.run_encoder, args=(encoder, output))
+                thread.start()
+                return thread
 
             def stop_encoder(self, encoders: Any = None) -> None:
                 self.calls.append("stop_encoder")
-                self._end()
-
-            def stop_recording(self) -> None:
-                self.calls.append("stop_recording")
-                self._end()
+                _, output, thread = self._encoders.pop(id(encoders))
+                if thread is not None:
+                    thread.join()
+                output.stop()
 
             def close(self) -> None:
+                if not self.is_open:
+                    return
                 self.calls.append("close")
+                if self.started:
+                    self.stop()
+                self.is_open = False
+                library.held.discard(self.camera_num)
 
         top = types.ModuleType("picamera2")
         encoders = types.ModuleType("picamera2.encoders")
@@ -448,6 +536,16 @@ class FixedClock:
 
     def now(self) -> float:
         return self.now_s
+
+
+class StepClock(FixedClock):
+    """A clock for the preview driver: sleeping moves it on at once."""
+
+    async def sleep(self, delay_s: float) -> None:
+        self.now_s += delay_s
+
+    async def sleep_until(self, t_s: float) -> None:
+        self.now_s = max(self.now_s, t_s)
 
 
 @pytest.fixture
@@ -474,9 +572,12 @@ def test_recorder_rotates_h264_segments_and_maps_sensor_time(
     assert fake_picamera2.done.wait(5.0)
     recorder.stop()
     camera = fake_picamera2.cameras[0]
-    assert camera.calls == ["configure", "start_recording", "stop_recording", "close"]
-    assert camera.config["main"] == {"size": (640, 480)}
-    assert camera.config["controls"] == {"FrameRate": 15.0}
+    # a camera of its own: opened, started, the encoder attached, detached, closed
+    assert camera.calls == ["configure", "start", "start_encoder", "stop_encoder", "stop", "close"]
+    assert camera.config["main"]["size"] == (640, 480)
+    assert camera.config["lores"] is None  # nobody to preview for
+    assert camera.config["controls"]["FrameRate"] == 15.0
+    assert not camera.is_open
     index = read_index(tmp_path / INDEX_NAME)
     # 3 frames before the first keyframe are not recorded; keyframes every 15 frames
     # (1 s); a segment ends at the first keyframe 1.9 s after its start: 30 frames each
@@ -493,19 +594,6 @@ def test_recorder_rotates_h264_segments_and_maps_sensor_time(
     assert recorder.take_errors() == []
 
 
-def test_recorder_attaches_to_a_camera_already_running(
-    tmp_path: Path, fake_picamera2: FakePicamera2Library
-) -> None:
-    shared = fake_picamera2.modules["picamera2"].Picamera2()
-    recorder = PicameraRecorder(tmp_path, FixedClock(0.0), camera=shared, segment_s=60.0)
-    recorder.start()
-    assert fake_picamera2.done.wait(5.0)
-    recorder.stop()
-    assert shared.calls == ["start_encoder", "stop_encoder"]  # not configured, not closed
-    assert len(fake_picamera2.cameras) == 1
-    assert read_index(tmp_path / INDEX_NAME).frame_counts().tolist() == [90]
-
-
 def test_recorder_without_picamera2_is_a_device_error(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -513,6 +601,197 @@ def test_recorder_without_picamera2_is_a_device_error(
     recorder = PicameraRecorder(tmp_path, FixedClock(0.0))
     with pytest.raises(DeviceError, match="picamera2 is not installed"):
         recorder.start()
+
+
+# ------------------------------------------ one camera for the preview and the recorder
+
+
+def expected_preview(fake: FakePicamera2Library, k: int) -> np.ndarray:
+    """The grey picture of lores frame ``k`` (160 x 120, stride 192)."""
+    return fake.lores_frame(k, 160, 120, 192)[:120, :160]
+
+
+def test_the_fake_camera_can_be_opened_only_once(fake_picamera2: FakePicamera2Library) -> None:
+    picamera2 = fake_picamera2.modules["picamera2"].Picamera2
+    first = picamera2()
+    with pytest.raises(RuntimeError, match="did not complete"):
+        picamera2()
+    first.close()
+    picamera2().close()  # free again once closed
+    assert fake_picamera2.open_attempts == 3 and len(fake_picamera2.cameras) == 2
+
+
+def test_preview_and_recorder_share_one_picamera2(
+    tmp_path: Path, fake_picamera2: FakePicamera2Library
+) -> None:
+    clock = StepClock(10.0)
+    driver = PiCamera(clock, rate_hz=2.0)
+
+    async def scenario() -> tuple[list[CameraFrame], VideoWriter]:
+        await driver.open()
+        frames = [await driver.read()]
+        recorder = make_video_writer(VideoConfig(segment_s=60.0), "real", tmp_path, clock, driver)
+        await asyncio.to_thread(recorder.start)
+        assert fake_picamera2.done.wait(5.0)
+        frames.append(await driver.read())  # previews while recording
+        await asyncio.to_thread(recorder.stop)
+        frames.append(await driver.read())  # and after
+        await driver.close()
+        return frames, recorder
+
+    frames, recorder = asyncio.run(scenario())
+    assert fake_picamera2.open_attempts == 1  # the recorder did not open one of its own
+    camera = fake_picamera2.cameras[0]
+    assert camera.calls == ["configure", "start", "start_encoder", "stop_encoder", "stop", "close"]
+    assert camera.config["main"]["size"] == (640, 480)
+    assert camera.config["lores"]["size"] == (160, 120)
+    assert camera.config["lores"]["format"] == "YUV420"
+    assert camera.config["controls"]["FrameRate"] == 15.0
+    assert not camera.is_open and driver.shared_camera.users == frozenset()
+    # the preview frames are the Y planes of the lores frames, cut out of the stride
+    assert [f.index for f in frames] == [1, 2, 3]
+    assert [f.stamp_s for f in frames] == [10.5, 11.0, 11.5]
+    for k, frame in enumerate(frames, start=1):
+        assert frame.pixels.shape == (120, 160) and frame.pixels.dtype == np.uint8
+        assert frame.pixels.flags.c_contiguous
+        np.testing.assert_array_equal(frame.pixels, expected_preview(fake_picamera2, k))
+    assert read_index(tmp_path / INDEX_NAME).frame_counts().tolist() == [90]
+    assert recorder.frames_written == 90 and recorder.take_errors() == []
+
+
+def test_a_recorder_with_a_camera_of_its_own_cannot_open_the_held_one(
+    tmp_path: Path, fake_picamera2: FakePicamera2Library
+) -> None:
+    driver = PiCamera(StepClock(0.0), rate_hz=2.0)
+
+    async def scenario() -> None:
+        await driver.open()
+        alone = make_video_writer(VideoConfig(), "real", tmp_path, StepClock(0.0))
+        with pytest.raises(DeviceError, match="cannot start: Camera __init__"):
+            alone.start()
+        frame = await driver.read()  # the preview carries on
+        assert frame.pixels.shape == (120, 160)
+        await driver.close()
+        alone.start()  # the camera is free now
+        alone.stop()
+
+    asyncio.run(scenario())
+    assert fake_picamera2.open_attempts == 3 and len(fake_picamera2.cameras) == 2
+    assert all(not c.is_open for c in fake_picamera2.cameras)
+
+
+def test_the_recorder_may_open_the_shared_camera_first(
+    tmp_path: Path, fake_picamera2: FakePicamera2Library
+) -> None:
+    clock = StepClock(0.0)
+    driver = PiCamera(clock, rate_hz=2.0)
+    recorder = make_video_writer(VideoConfig(), "real", tmp_path, clock, driver)
+    recorder.start()  # opens the camera, with the preview stream for the driver
+    camera = driver.shared_camera.picamera2
+    assert camera is fake_picamera2.cameras[0] and camera.config["lores"]["size"] == (160, 120)
+
+    async def preview() -> CameraFrame:
+        await driver.open()
+        return await driver.read()
+
+    frame = asyncio.run(preview())
+    np.testing.assert_array_equal(frame.pixels, expected_preview(fake_picamera2, 1))
+    assert fake_picamera2.done.wait(5.0)
+    recorder.stop()
+    assert camera.is_open  # the driver still holds it
+    asyncio.run(driver.close())
+    assert camera.calls == ["configure", "start", "start_encoder", "stop_encoder", "stop", "close"]
+    assert fake_picamera2.open_attempts == 1
+
+
+def test_the_recorder_gets_its_video_settings_on_the_shared_camera(
+    tmp_path: Path, fake_picamera2: FakePicamera2Library
+) -> None:
+    clock = StepClock(0.0)
+    driver = PiCamera(clock, rate_hz=2.0)
+    config = VideoConfig(size=(320, 240), fps=10.0)
+    recorder = make_video_writer(config, "real", tmp_path, clock, driver)
+
+    async def scenario() -> CameraFrame:
+        await driver.open()
+        await asyncio.to_thread(recorder.start)
+        # nobody may change the camera under a running encoder
+        with pytest.raises(DeviceError, match="records with"):
+            driver.shared_camera.acquire("another", video_size=(800, 600))
+        frame = await driver.read()
+        await asyncio.to_thread(recorder.stop)
+        await driver.close()
+        return frame
+
+    frame = asyncio.run(scenario())
+    camera = fake_picamera2.cameras[0]
+    assert camera.calls == [
+        "configure", "start",  # for the driver, at the default settings
+        "stop", "configure", "start",  # for the recorder's
+        "start_encoder", "stop_encoder", "stop", "close",
+    ]  # fmt: skip
+    assert camera.config["main"]["size"] == (320, 240)
+    assert camera.config["controls"]["FrameRate"] == 10.0
+    assert camera.config["lores"]["size"] == (160, 120)
+    assert frame.pixels.shape == (120, 160)
+    assert fake_picamera2.open_attempts == 1
+
+
+def test_a_recording_smaller_than_the_preview_is_refused(
+    tmp_path: Path, fake_picamera2: FakePicamera2Library
+) -> None:
+    clock = StepClock(0.0)
+    driver = PiCamera(clock, rate_hz=2.0)
+    recorder = make_video_writer(VideoConfig(size=(128, 96)), "real", tmp_path, clock, driver)
+    asyncio.run(driver.open())
+    with pytest.raises(DeviceError, match="may not exceed video_size"):
+        recorder.start()
+    camera = fake_picamera2.cameras[0]
+    assert camera.calls == ["configure", "start"] and camera.started  # left as it was
+    assert driver.shared_camera.users == frozenset({"preview"})
+    asyncio.run(driver.close())
+
+
+def test_preview_driver_errors_are_device_errors(
+    fake_picamera2: FakePicamera2Library, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    driver = PiCamera(StepClock(0.0), rate_hz=2.0)
+
+    async def scenario() -> None:
+        with pytest.raises(DeviceError, match="not open"):
+            await driver.read()
+        await driver.open()
+        fake_picamera2.fail_capture = True
+        with pytest.raises(DeviceError, match="cannot capture: Failed to queue"):
+            await driver.read()
+        fake_picamera2.fail_capture = False
+        assert (await driver.read()).index == 1
+        await driver.close()
+        await driver.close()  # idempotent
+
+    asyncio.run(scenario())
+    with pytest.raises(DeviceError, match="lores frame is uint8 \\(90, 192\\)"):
+        lores_grey(np.zeros((90, 192), np.uint8), 160, 120)
+    with pytest.raises(DeviceError, match="150 columns"):
+        lores_grey(np.zeros((180, 150), np.uint8), 160, 120)
+    with pytest.raises(DeviceError, match="float64"):
+        lores_grey(np.zeros((180, 192)), 160, 120)
+    monkeypatch.setitem(sys.modules, "picamera2", None)
+    with pytest.raises(DeviceError, match="picamera2 is not installed"):
+        asyncio.run(PiCamera(StepClock(0.0), rate_hz=2.0).open())
+
+
+def test_the_robot_recorder_shares_only_a_picamera() -> None:
+    class OtherCamera(Camera):
+        async def open(self) -> None: ...
+
+        async def close(self) -> None: ...
+
+        async def read(self) -> CameraFrame:
+            raise NotImplementedError
+
+    with pytest.raises(TypeError, match="not a OtherCamera"):
+        make_video_writer(VideoConfig(), "real", Path("."), StepClock(0.0), OtherCamera())
 
 
 def test_h264_segments_survive_a_vanished_drive(tmp_path: Path) -> None:

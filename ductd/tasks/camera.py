@@ -1,9 +1,10 @@
 """The camera task: keeps a :class:`~ductd.video.writer.VideoWriter` recording.
 
 In simulation the writer is fed the camera twin's frames from the ``camera`` topic; on
-the robot picamera2 feeds the H.264 recorder itself and the task only starts it, reports
-its progress (``video_frames``, ``video_segments``, ``video_errors`` counters; problems
-on ``events``) and stops it when the daemon ends. A recording that cannot start or
+the robot picamera2 feeds the H.264 recorder itself (from the camera the preview driver
+shares, see :func:`make_video_writer`) and the task only starts it, reports its progress
+(``video_frames``, ``video_segments``, ``video_errors`` counters; problems on
+``events``) and stops it when the daemon ends. A recording that cannot start or
 write (no camera, no USB drive, a full drive) is reported and never stops the daemon.
 """
 
@@ -14,7 +15,8 @@ from pathlib import Path
 from typing import Literal, Protocol
 
 from drivers.base import Clock, DeviceError
-from drivers.camera import CameraFrame
+from drivers.camera import Camera, CameraFrame
+from drivers.camera.picam import PiCamera
 
 from ..video.config import VideoConfig
 from ..video.writer import PicameraRecorder, SimSegmentWriter, VideoWriter
@@ -28,11 +30,23 @@ class FrameSource(Protocol):
 
 
 def make_video_writer(
-    config: VideoConfig, backend: Literal["sim", "real"], out_dir: Path, clock: Clock
+    config: VideoConfig,
+    backend: Literal["sim", "real"],
+    out_dir: Path,
+    clock: Clock,
+    camera: Camera | None = None,
 ) -> VideoWriter:
-    """The simulation's WebP writer or the robot's H.264 recorder, configured."""
+    """The simulation's WebP writer or the robot's H.264 recorder, configured.
+
+    On the robot, ``camera`` is the preview driver (a :class:`PiCamera`): the recorder
+    shares its one ``Picamera2`` (only one can hold the camera). Without it the recorder
+    opens a camera of its own. In simulation ``camera`` is unused (frames come from the
+    ``camera`` topic).
+    """
     if backend == "sim":
         return SimSegmentWriter(out_dir, segment_s=config.segment_s, fps=config.sim_fps)
+    if camera is not None and not isinstance(camera, PiCamera):
+        raise TypeError(f"the robot's recorder shares a PiCamera, not a {type(camera).__name__}")
     return PicameraRecorder(
         out_dir,
         clock,
@@ -41,6 +55,7 @@ def make_video_writer(
         size=config.size,
         bitrate_bps=config.bitrate_bps,
         keyframe_s=config.keyframe_s,
+        camera=camera.shared_camera if camera is not None else None,
     )
 
 

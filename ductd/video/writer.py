@@ -10,9 +10,12 @@ Two backends behind one interface (:class:`VideoWriter`), writing the same index
   ``SensorTimestamp`` (picamera2 passes it to the output in microseconds from the first
   frame and keeps the first one in ``encoder.firsttimestamp``), mapped onto the daemon's
   clock by the offset between that clock and the sensor's clock (``CLOCK_BOOTTIME``)
-  measured when recording starts. picamera2 is imported only in :meth:`~PicameraRecorder.
-  start`, so this module imports anywhere. Frames arrive on picamera2's encoder thread,
-  which also writes the files and the index (the index writer is thread-safe).
+  measured when recording starts. The camera is the one the preview driver also uses
+  (:class:`~drivers.camera.picam.SharedPicamera`: one ``Picamera2``, the recording on
+  its main stream, the preview on its lores stream); the recorder attaches its encoder
+  to it. picamera2 is imported only in :meth:`~PicameraRecorder.start`, so this module
+  imports anywhere. Frames arrive on picamera2's encoder thread, which also writes the
+  files and the index (the index writer is thread-safe).
 - :class:`SimSegmentWriter`, in simulation: the camera twin's grey preview frames, taken
   at ``fps`` (2 by default), each segment one animated WebP (``seg_NNNNN.webp``) that any
   browser plays without ffmpeg, its frame durations the real gaps between frames. A
@@ -43,6 +46,7 @@ from PIL import Image
 
 from drivers.base import DeviceError
 from drivers.camera import CameraFrame
+from drivers.camera.picam import PicameraSettings, SharedPicamera
 
 from ..slam.mapio import atomic_write_bytes
 from .index import INDEX_NAME, IndexWriter
@@ -341,11 +345,14 @@ def _segment_output_class(output_base: type) -> type:
 class PicameraRecorder(VideoWriter):
     """The robot's H.264 recording through picamera2 (see the module docstring).
 
-    ``camera`` is a ``Picamera2`` already configured and started by someone else (the
-    preview driver, sharing the one camera): the encoder is then attached with
-    ``start_encoder`` and detached with ``stop_encoder``. Without it the recorder opens,
-    configures (``create_video_configuration``) and closes the camera itself.
+    ``camera`` is the robot's one camera (:class:`~drivers.camera.picam.SharedPicamera`),
+    shared with the preview driver: the recorder holds it while recording (asking for its
+    ``size`` and ``fps``), attaches its encoder with ``start_encoder`` and detaches it
+    with ``stop_encoder``; the camera closes when its last user lets go. Without one the
+    recorder has a camera of its own, without a preview stream.
     """
+
+    USER = "recorder"
 
     def __init__(
         self,
@@ -357,7 +364,7 @@ class PicameraRecorder(VideoWriter):
         size: tuple[int, int] = (640, 480),
         bitrate_bps: int = 1_500_000,
         keyframe_s: float = 1.0,
-        camera: Any = None,
+        camera: SharedPicamera | None = None,
         sensor_clock_s: Callable[[], float] = boottime_s,
     ) -> None:
         super().__init__(out_dir)
@@ -368,8 +375,10 @@ class PicameraRecorder(VideoWriter):
         self.bitrate_bps = bitrate_bps
         self.iperiod = max(1, round(fps * keyframe_s))
         self.sensor_clock_s = sensor_clock_s
-        self._shared_camera = camera
-        self._camera: Any = None
+        self.camera = camera or SharedPicamera(
+            PicameraSettings(video_size=size, fps=fps, preview_size=None)
+        )
+        self._held = False
         self._encoder: Any = None
         self._segments: H264Segments | None = None
         self._index: IndexWriter | None = None
@@ -378,7 +387,6 @@ class PicameraRecorder(VideoWriter):
 
     def start(self) -> None:
         try:
-            from picamera2 import Picamera2  # type: ignore[import-not-found]
             from picamera2.encoders import H264Encoder  # type: ignore[import-not-found]
             from picamera2.outputs import Output  # type: ignore[import-not-found]
         except ImportError:
@@ -391,23 +399,18 @@ class PicameraRecorder(VideoWriter):
         self._segments = H264Segments(
             self.out_dir, self._index, self.segment_s, first, self._failed
         )
-        self._offset_s = self.clock.now() - self.sensor_clock_s()
         self._first_us = None
         output = _segment_output_class(Output)(self._segments, self._to_daemon_s)
         try:
-            encoder = H264Encoder(bitrate=self.bitrate_bps, repeat=True, iperiod=self.iperiod)
-            self._encoder = encoder
-            if self._shared_camera is not None:
-                self._camera = self._shared_camera
-                self._camera.start_encoder(encoder, output)
-            else:
-                camera = Picamera2()
-                self._camera = camera
-                config = camera.create_video_configuration(
-                    main={"size": tuple(self.size)}, controls={"FrameRate": float(self.fps)}
-                )
-                camera.configure(config)
-                camera.start_recording(encoder, output)
+            self.camera.acquire(self.USER, video_size=(self.size[0], self.size[1]), fps=self.fps)
+            self._held = True
+            # known before the first frame, which may come before start_encoder returns
+            self._encoder = H264Encoder(bitrate=self.bitrate_bps, repeat=True, iperiod=self.iperiod)
+            self._offset_s = self.clock.now() - self.sensor_clock_s()
+            self.camera.start_encoder(self._encoder, output)
+        except DeviceError:
+            self._release()
+            raise
         except Exception as exc:  # picamera2 raises RuntimeError and libcamera errors
             self._release()
             raise DeviceError("camera", f"cannot start recording: {exc}", where="CSI") from None
@@ -427,11 +430,8 @@ class PicameraRecorder(VideoWriter):
         if self._segments is None:
             return
         try:
-            if self._camera is not None:
-                if self._shared_camera is not None:
-                    self._camera.stop_encoder(self._encoder)
-                else:
-                    self._camera.stop_recording()
+            if self._encoder is not None:
+                self.camera.stop_encoder(self._encoder)
         except Exception as exc:  # the camera may already be gone; the files still close
             self._failed("cannot stop the encoder", exc)
         finally:
@@ -444,12 +444,13 @@ class PicameraRecorder(VideoWriter):
             self._segment_count = self._segments.segments
         if self._index is not None:
             self._index.close()
-        if self._camera is not None and self._shared_camera is None:
+        if self._held:
+            self._held = False
             try:
-                self._camera.close()
+                self.camera.release(self.USER)
             except Exception as exc:
                 self._failed("cannot close the camera", exc)
-        self._camera = self._encoder = self._segments = self._index = None
+        self._encoder = self._segments = self._index = None
 
     @property
     def frames_written(self) -> int:
