@@ -12,8 +12,10 @@ import argparse
 import asyncio
 import logging
 import math
+import os
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,10 @@ from .config import (
     resolve,
 )
 from .daemon import RunResult, run_daemon
+from .mission.run import EXPLORERS, MissionOptions
+from .mission.simrun import write_mission_outputs
+from .profile import TaskProfiler, profile_json
+from .record import RecordingError
 from .report import commands as report_commands
 from .slam import commands as slam_commands
 from .tasks.state import DaemonState
@@ -65,9 +71,29 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     sim.add_argument("--seed", type=int, help="random seed (default: the sim config's)")
     sim.add_argument("--quiet", action="store_true", help="no progress lines")
+    sim.add_argument(
+        "--out", type=Path, help="run folder (default: runs/<world>-<date>); the mission's files"
+    )
+    sim.add_argument("--explorer", choices=EXPLORERS, default="mapedge", help="exploration method")
+    sim.add_argument(
+        "--timeout", type=float, default=4 * 3600.0, help="mission time limit, simulated s"
+    )
+    sim.add_argument(
+        "--no-record", action="store_true", help="do not record the topics (MCAP) in the run folder"
+    )
+    sim.add_argument(
+        "--manual",
+        action="store_true",
+        help="no mission: the robot waits for ductctl drive (the skeleton's behaviour)",
+    )
 
     run = sub.add_parser("run", help="run the daemon on the robot's hardware")
     _add_config_args(run)
+    run.add_argument(
+        "--run-dir",
+        type=Path,
+        help="where this run's recording goes (default: $STATE_DIRECTORY or ./runs, /<date>)",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress lines")
 
     check_hw = sub.add_parser("check-hardware", help="probe every configured device")
@@ -100,6 +126,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks (print figures)")
     bsub = bench.add_subparsers(dest="bench_command", required=True)
     slam_commands.add_bench_parser(bsub)
+    bexp = bsub.add_parser("explore", help="both explorers over a set of worlds, compared")
+    _add_config_args(bexp)
+    bexp.add_argument("worlds", type=Path, nargs="*", help="default: bundled + generated")
+    bexp.add_argument("--explorer", choices=EXPLORERS, help="only this explorer")
+    bexp.add_argument("--big", action="store_true", help="add the 300 m generated network")
+    bexp.add_argument("--timeout", type=float, default=4 * 3600.0, help="per mission, sim s")
+    bexp.add_argument("--out", type=Path, help="folder for the run folders (default: a temp)")
     bsim = bsub.add_parser("sim", help="simulated seconds per wall second, fast-forward")
     _add_config_args(bsim)
     bsim.add_argument("worlds", type=Path, nargs="*", help="default: every bundled world")
@@ -130,10 +163,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "replay" or getattr(args, "bench_command", None) == "slam":
             return slam_commands.run(args)
         if args.command == "bench":
+            if args.bench_command == "explore":
+                from .mission.bench import bench_explore
+
+                return bench_explore(args)
             from .bench import bench_sim
 
             return bench_sim(args)
-    except (ConfigError, WorldError, BusError, DeviceError) as exc:
+    except (ConfigError, WorldError, BusError, DeviceError, RecordingError) as exc:
         print(f"ductd: error: {exc}", file=sys.stderr)
         return 2
     return 2
@@ -196,6 +233,8 @@ def print_progress(state: DaemonState, sim_s: float, wall_s: float) -> None:
 
 
 def _sim(args: argparse.Namespace) -> int:
+    if not args.manual:
+        return _mission(args)
     robot, sim, simulation, zenoh_path = sim_settings(args)
     pace = "fast-forward" if sim.fast_forward else f"x{sim.time_scale:g} real time"
     print(
@@ -224,10 +263,53 @@ def _sim(args: argparse.Namespace) -> int:
     return 0 if result.outcome in OK_OUTCOMES else 1
 
 
+def _mission(args: argparse.Namespace) -> int:
+    """The autonomous mission in simulation, until it ends; its run folder written."""
+    if args.time_scale is None and not args.fast_forward:
+        args.fast_forward = True  # headless by default: as fast as the tasks keep up
+    robot, sim, simulation, zenoh_path = sim_settings(args)
+    out_dir = args.out or Path("runs") / f"{simulation.world.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pace = "fast-forward" if sim.fast_forward else f"x{sim.time_scale:g} real time"
+    print(
+        f"ductd sim: mission in world '{simulation.world.name}' ({simulation.world.source}), "
+        f"explorer {args.explorer}, {pace}, run folder {out_dir}. Ctrl-C stops.",
+        flush=True,
+    )
+    backend = SimBackend(robot, simulation)
+    options = MissionOptions(explorer=args.explorer, truth=backend.world.pose_in_map)
+    profiler = TaskProfiler()
+    result: RunResult = run_with_signals(
+        lambda shutdown: run_daemon(
+            robot,
+            zenoh_path,
+            shutdown,
+            backend=backend,
+            duration_s=args.timeout,
+            progress=None if args.quiet else print_progress,
+            progress_every_s=5.0,
+            mission=options,
+            map_dir=out_dir,
+            video_dir=out_dir / "video",
+            record_dir=None if args.no_record else out_dir / "recording",
+            profiler=profiler,
+        )
+    )
+    figures = write_mission_outputs(
+        out_dir, robot, simulation, backend, options, result,
+        profile=profile_json(profiler.snapshot()),
+    )  # fmt: skip
+    print(f"ductd sim: {figures.line()}", flush=True)
+    print(f"ductd sim: wrote {out_dir}/ (report.json, map.png, trajectory.csv, ...)", flush=True)
+    return 0 if figures.outcome == "complete" else 1
+
+
 def _run(args: argparse.Namespace) -> int:
     robot = load_robot_config(args.config)
     zenoh_path = args.zenoh or resolve(args.config, robot.bus.zenoh_config)
     backend = RealBackend(robot)
+    runs = Path(os.environ.get("STATE_DIRECTORY", "runs"))
+    run_dir = args.run_dir or runs / time.strftime("run-%Y%m%d-%H%M%S")
     print(f"ductd: robot '{robot.robot_id}' on its hardware, bus {zenoh_path}", flush=True)
     result: RunResult = run_with_signals(
         lambda shutdown: run_daemon(
@@ -236,6 +318,8 @@ def _run(args: argparse.Namespace) -> int:
             shutdown,
             backend=backend,
             progress=None if args.quiet else print_progress,
+            video_dir=resolve(args.config, robot.video.dir),
+            record_dir=run_dir / "recording",
         )
     )
     print(f"ductd: {result.outcome} after {result.sim_time_s:.1f} s", flush=True)

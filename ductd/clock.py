@@ -5,6 +5,8 @@
   jumps to the earliest pending wake-up, either paced against the wall clock by a
   time-scale factor (simulated seconds per wall second), or, in fast-forward mode, as
   soon as every task is waiting (nothing else is ready to run on the event loop).
+
+:func:`sleep_until_or_set` waits on either clock for a time or an event, whichever first.
 """
 
 from __future__ import annotations
@@ -15,6 +17,25 @@ import heapq
 import itertools
 import time
 from collections.abc import Iterator
+
+from drivers.base import Clock
+
+
+async def sleep_until_or_set(clock: Clock, t_s: float, event: asyncio.Event) -> bool:
+    """Wait until ``clock`` reads ``t_s`` or until ``event`` is set; True if the event was.
+
+    Either clock: the sleep and the event wait run as two child tasks, and the one still
+    waiting is cancelled (a cancelled ``SimClock`` wake-up is dropped from its heap).
+    """
+    if event.is_set():
+        return True
+    async with asyncio.TaskGroup() as tg:
+        sleeper = tg.create_task(clock.sleep_until(t_s))
+        waiter = tg.create_task(event.wait())
+        await asyncio.wait((sleeper, waiter), return_when=asyncio.FIRST_COMPLETED)
+        sleeper.cancel()
+        waiter.cancel()
+    return event.is_set()
 
 
 class WallClock:

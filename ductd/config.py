@@ -18,6 +18,7 @@ from drivers.spec import ArmSpec, BatterySpec, BodySpec, DriveSpec, LaserSpec, R
 from drivers.wiring import Wiring
 
 from .fusion.config import FusionConfig
+from .video.config import VideoConfig
 
 #: The folder of the bundled configuration (``configs/`` at the project root).
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -86,6 +87,7 @@ class RobotConfig(_Model):
     devices: DevicesConfig = Field(default_factory=DevicesConfig, description="device backends")
     bus: BusConfig = Field(default_factory=BusConfig, description="Zenoh bus")
     fusion: FusionConfig = Field(default_factory=FusionConfig, description="pose estimation")
+    video: VideoConfig = Field(default_factory=VideoConfig, description="inspection video")
 
     @property
     def spec(self) -> RobotSpec:

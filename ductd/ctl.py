@@ -2,7 +2,11 @@
 
 ductctl echo KEYEXPR      print decoded telemetry live (e.g. ``scan``, ``sim/**``)
 ductctl status            one summary: mode, pose, battery, rates per topic
+ductctl status --cpu      ... and the processor profile per task
 ductctl drive             velocity commands from the keyboard or from arguments
+ductctl record info RUN   summarise a recording (a run directory or an .mcap file)
+ductctl start|pause|resume|return|stop    mission commands, answered with the reason
+ductctl goto X Y          drive to a point of the map frame (when idle or paused)
 """
 
 from __future__ import annotations
@@ -24,9 +28,11 @@ from drivers.laser import LaserScan
 
 from .bus import topics
 from .bus.codec import MessageError
+from .bus.commands import CommandError, send_command
 from .bus.messages import ClockTick, DaemonStatus, VelocityCommand
 from .bus.session import Bus, BusError, decode_any, open_bus
 from .config import CONFIG_DIR
+from .profile import status_table
 
 DEFAULT_ZENOH = CONFIG_DIR / "zenoh-client.json5"
 
@@ -42,16 +48,29 @@ def build_parser() -> argparse.ArgumentParser:
     echo.add_argument("--timeout", type=float, help="stop after this many wall seconds")
     status = sub.add_parser("status", help="print the daemon's status summary")
     status.add_argument("--timeout", type=float, default=3.0, help="wall seconds to wait")
+    status.add_argument("--cpu", action="store_true", help="also the processor profile per task")
     drive = sub.add_parser("drive", help="send velocity commands")
     drive.add_argument("--speed", type=float, help="forward speed, m/s")
     drive.add_argument("--turn", type=float, default=0.0, help="turn rate, rad/s (left +)")
     drive.add_argument("--duration", type=float, help="seconds of the daemon's clock")
     drive.add_argument("--rate", type=float, default=10.0, help="commands per daemon second")
+    for name, what in MISSION_COMMANDS.items():
+        sub.add_parser(name, help=what)
+    goto = sub.add_parser("goto", help="drive to a point of the map frame (idle or paused)")
+    goto.add_argument("x", type=float, help="map-frame x, m")
+    goto.add_argument("y", type=float, help="map-frame y, m")
+    goto.add_argument("--yaw", type=float, help="heading on arrival, rad")
+    record = sub.add_parser("record", help="recordings on this machine (no daemon needed)")
+    record_sub = record.add_subparsers(dest="record_command", required=True)
+    info = record_sub.add_parser("info", help="channels, counts, rates, times, file states")
+    info.add_argument("run", type=Path, help="a run directory or one .mcap file")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "record":
+        return record_info(args.run)
     try:
         return asyncio.run(_run(args))
     except (BusError, MessageError) as exc:
@@ -66,11 +85,60 @@ async def _run(args: argparse.Namespace) -> int:
         if args.command == "echo":
             return await echo(bus, args.keyexpr, count=args.count, timeout_s=args.timeout)
         if args.command == "status":
-            return await status(bus, timeout_s=args.timeout)
+            return await status(bus, timeout_s=args.timeout, cpu=args.cpu)
+        if args.command in MISSION_COMMANDS or args.command == "goto":
+            return await mission_command(bus, args)
         if args.speed is None and args.duration is None:
             return await drive_keyboard(bus)
         return await drive(bus, args.speed or 0.0, args.turn, args.duration, rate_hz=args.rate)
     return 2
+
+
+# --- mission commands --------------------------------------------------------------
+
+#: ``ductctl`` name -> what it does (the key is ``cmd/<name>``; ``return`` is ``return_home``).
+MISSION_COMMANDS = {
+    "start": "start the mission",
+    "pause": "pause the mission (motors stopped; resume carries on)",
+    "resume": "resume a paused mission",
+    "return": "stop exploring and drive back to the start",
+    "stop": "end the mission where the robot is",
+}
+
+
+async def mission_command(bus: Bus, args: argparse.Namespace) -> int:
+    """Send one command, print the daemon's answer; exit 0 only when it was accepted."""
+    name = "return_home" if args.command == "return" else args.command
+    payload: dict[str, Any] = {"source": "ductctl"}
+    if name == "goto":
+        payload.update(x_m=args.x, y_m=args.y)
+        if args.yaw is not None:
+            payload["yaw_rad"] = args.yaw
+    try:
+        reply = await asyncio.to_thread(
+            send_command, bus.session, bus.robot_id, name, json.dumps(payload).encode()
+        )
+    except CommandError as exc:
+        print(f"ductctl: error: {exc}", file=sys.stderr)
+        return 2
+    verdict = "accepted" if reply.accepted else "refused"
+    print(f"{name}: {verdict}: {reply.reason} (mission state: {reply.state or '?'})")
+    return 0 if reply.accepted else 1
+
+
+# --- record ------------------------------------------------------------------------
+
+
+def record_info(run: Path) -> int:
+    from .record.info import format_summary, summarise
+    from .record.mcapio import RecordingError
+
+    try:
+        print(format_summary(summarise(run)))
+    except (RecordingError, OSError) as exc:
+        print(f"ductctl: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
 
 
 # --- echo --------------------------------------------------------------------------
@@ -156,7 +224,13 @@ def format_status(s: DaemonStatus) -> str:
     return "\n".join(lines)
 
 
-async def status(bus: Bus, *, timeout_s: float) -> int:
+def format_cpu(s: DaemonStatus) -> str:
+    if s.cpu is None:
+        return "cpu       no processor profile in the status (the daemon runs without it)"
+    return status_table(s.cpu, s.rates_hz)
+
+
+async def status(bus: Bus, *, timeout_s: float, cpu: bool = False) -> int:
     try:
         current = await bus.get(topics.STATUS, timeout_s=timeout_s)
     except BusError:
@@ -170,6 +244,8 @@ async def status(bus: Bus, *, timeout_s: float) -> int:
             )
             return 1
     print(format_status(current))
+    if cpu:
+        print("\n" + format_cpu(current))
     return 0
 
 

@@ -27,12 +27,19 @@ from .bus.session import Bus, Publisher, open_bus
 from .clock import WallClock
 from .config import RobotConfig
 from .fusion.estimator import PoseEstimator
+from .interlock import Interlock, InterlockConfig
+from .mission.run import MissionOptions, start_mission
+from .profile import TaskProfiler
+from .record import RecorderConfig, RunRecorder
 from .safety import SafetySensors
-from .tasks.arm import sweep_arm
+from .sdnotify import daemon_summary, run_notifier
+from .tasks.arm import ArmControl, sweep_arm
+from .tasks.camera import make_video_writer, run_camera
 from .tasks.fusion import run_fusion
 from .tasks.indicators import run_indicators
 from .tasks.mapping import MappingTask
 from .tasks.motor import MotorTask
+from .tasks.recorder import RecorderTask
 from .tasks.sensors import publish_samples
 from .tasks.state import DaemonState, EventLog
 from .tasks.status import StatusTask
@@ -67,20 +74,37 @@ async def run_daemon(
     progress_every_s: float = 2.0,
     mapping: bool = False,
     map_dir: Path | None = None,
+    interlock: bool = True,
+    profiler: TaskProfiler | None = None,
+    mission: MissionOptions | None = None,
+    video_dir: Path | None = None,
+    record_dir: Path | None = None,
+    recording: RecorderConfig | None = None,
 ) -> RunResult:
     """Run until ``shutdown`` is set (or ``duration_s`` seconds of the clock have passed).
 
     ``mapping`` runs SLAM in the daemon, its scan matches correcting the fused pose (not
     yet the default: along a featureless duct it still accepts false loop closures, see
     ``benchmarks/bench_straight_duct.py``); with ``map_dir`` it writes map snapshots there
-    and the final map at the end.
+    and the final map at the end. ``interlock`` false leaves the safety interlock out of the
+    motor path: only for tests of the simulator's own collisions and falls. ``profiler``
+    (a new one by default) counts every task's processor time and wake-ups; the status
+    message carries the last few seconds of it (``ductctl status --cpu``). ``mission``
+    runs the autonomous mission (mapping, navigation, exploration, behaviour) and collects
+    what it produced into the options object. With a camera, ``video_dir`` records the
+    inspection video there (segments and ``index.csv``). ``record_dir`` records every
+    topic to rotated MCAP files there (an unfinished file from a crash is recovered).
     """
     clock = backend.clock
     wall = WallClock()
     state = DaemonState()
+    arm = ArmControl()
+    mapping = mapping or mission is not None
+    profiler = profiler if profiler is not None else TaskProfiler()
     bus_cm = open_bus(zenoh_config, robot.robot_id, queue_depth=robot.bus.queue_depth)
     # the devices close (motors at zero) before the bus does
     async with bus_cm as bus, contextlib.AsyncExitStack() as stack:
+        stack.enter_context(profiler.installed())  # every task created from here on
         for device in backend.devices.all():
             await stack.enter_async_context(_opened(device))
         publishers: list[Publisher[Any]] = []
@@ -89,6 +113,20 @@ async def run_daemon(
             return _publish(bus, topic, publishers)
 
         events = EventLog(publish(topics.EVENTS), clock.now)
+        recorder_task = None
+        if record_dir is not None:
+            recorder = stack.enter_context(
+                RunRecorder(
+                    record_dir,
+                    recording,
+                    laser_pose=(robot.laser.x_m, robot.laser.y_m, robot.laser.yaw_rad),
+                    metadata={"robot_id": robot.robot_id, "backend": backend.kind},
+                )
+            )
+            # subscribes here, before any task publishes
+            recorder_task = RecorderTask(
+                bus, recorder, clock, events=events, counters=state.counters
+            )
 
         def on_reject(topic: str, why: str) -> None:
             state.counters["rejected_messages"] += 1
@@ -100,12 +138,28 @@ async def run_daemon(
         wall_start, clock_start = wall.now(), clock.now()
         try:
             async with asyncio.TaskGroup() as tg:
+                if recorder_task is not None:
+                    tg.create_task(recorder_task.run(), name="recorder")
                 backend.start_tasks(tg, TaskContext(bus, state, events, shutdown, publish))
                 _start_device_tasks(
-                    tg, bus, clock, robot, backend.devices, state, events, publishers
+                    tg,
+                    bus,
+                    clock,
+                    robot,
+                    backend.devices,
+                    state,
+                    events,
+                    publishers,
+                    interlock=interlock,
+                    arm=arm,
                 )
                 if mapping:
-                    _start_mapping(tg, bus, robot, state, events, publishers, map_dir)
+                    mapper = _start_mapping(tg, bus, robot, state, events, publishers, map_dir)
+                    if mission is not None:
+                        start_mission(
+                            tg, bus, clock, robot, state, events, publish, mapper, arm, mission,
+                            shutdown,
+                        )  # fmt: skip
                 status = StatusTask(
                     bus,
                     clock,
@@ -115,8 +169,18 @@ async def run_daemon(
                     period_s=1.0 / robot.bus.status_hz,
                     time_scale=backend.time_scale,
                     fast_forward=backend.fast_forward,
+                    profiler=profiler,
                 )
                 tg.create_task(status.run(), name="status")
+                tg.create_task(run_notifier(partial(daemon_summary, state)), name="sdnotify")
+                if video_dir is not None and backend.devices.camera is not None:
+                    writer = make_video_writer(
+                        robot.video, backend.kind, video_dir, clock, backend.devices.camera
+                    )
+                    frames = (
+                        bus.subscribe(topics.CAMERA, depth=16) if writer.pushes_frames else None
+                    )
+                    tg.create_task(run_camera(writer, frames, clock, state, events), name="video")
                 if duration_s is not None:
                     tg.create_task(_end_after(clock, duration_s, state, shutdown), name="timer")
                 if progress is not None:
@@ -146,20 +210,38 @@ def _start_device_tasks(
     state: DaemonState,
     events: EventLog,
     publishers: list[Publisher[Any]],
+    *,
+    interlock: bool = True,
+    arm: ArmControl | None = None,
 ) -> None:
-    """One publishing task per sensor, the motor task, fusion, the arm sweep, the indicators."""
+    """One publishing task per sensor, the motor task (with the safety interlock unless
+    ``interlock`` is false), fusion, the arm sweep, the indicators."""
     rates = robot.rates
 
     def battery_seen(sample: Any) -> None:
         state.battery_v = sample.voltage_v
 
     # The motors move only while the safety sensors are read: a few periods of silence
-    # from either (a failing driver, a dead bus) stops them.
+    # from any of them (a failing driver, a dead bus) stops them. Their samples, and the
+    # arm's angle, also feed the interlock in the motor task as they arrive.
     safety = SafetySensors(
         {
             "bumper": SAFETY_MAX_PERIODS / rates.bumper_hz,
             "floor": SAFETY_MAX_PERIODS / rates.floor_hz,
+            "ceiling": SAFETY_MAX_PERIODS / rates.ceiling_hz,
         }
+    )
+    motor = MotorTask(
+        devices.motors,
+        clock,
+        robot.limits,
+        robot.drive.wheel_base_m,
+        bus.subscribe_polled(topics.CMD_VEL, depth=8),
+        _publish(bus, topics.MOTORS, publishers),
+        state,
+        safety,
+        interlock=Interlock(InterlockConfig.from_spec(robot.spec)) if interlock else None,
+        events=events,
     )
 
     sensors: list[tuple[Any, Any, float, Callable[[Any], None] | None]] = [
@@ -169,7 +251,7 @@ def _start_device_tasks(
         (devices.floor, topics.FLOOR, rates.floor_hz, None),
         (devices.ceiling, topics.CEILING, rates.ceiling_hz, None),
         (devices.bumper, topics.BUMPER, rates.bumper_hz, None),
-        (devices.servo, topics.SERVO, rates.servo_hz, None),
+        (devices.servo, topics.SERVO, rates.servo_hz, partial(motor.safety_sample, "servo")),
         (devices.battery, topics.BATTERY, rates.battery_hz, battery_seen),
     ]
     if devices.camera is not None:
@@ -178,7 +260,7 @@ def _start_device_tasks(
         on_error = None
         if device.name in safety.names:
             name = device.name
-            on_sample = partial(_safety_seen, safety, clock, name)
+            on_sample = partial(motor.safety_sample, name)
             on_error = partial(safety.failed, name)
         tg.create_task(
             publish_samples(
@@ -193,16 +275,6 @@ def _start_device_tasks(
             ),
             name=device.name,
         )
-    motor = MotorTask(
-        devices.motors,
-        clock,
-        robot.limits,
-        robot.drive.wheel_base_m,
-        bus.subscribe_polled(topics.CMD_VEL, depth=8),
-        _publish(bus, topics.MOTORS, publishers),
-        state,
-        safety,
-    )
     tg.create_task(motor.run(), name="motors")
     estimator = state.estimator = PoseEstimator(robot.fusion, robot.drive)
     tg.create_task(
@@ -217,8 +289,8 @@ def _start_device_tasks(
         ),
         name="fusion",
     )
-    tg.create_task(sweep_arm(devices.servo, clock, robot.arm), name="arm")
-    tg.create_task(run_indicators(devices.leds, devices.buzzer, clock), name="indicators")
+    tg.create_task(sweep_arm(devices.servo, clock, robot.arm, arm), name="arm")
+    tg.create_task(run_indicators(devices.leds, devices.buzzer, clock, state), name="indicators")
 
 
 def _start_mapping(
@@ -229,7 +301,7 @@ def _start_mapping(
     events: EventLog,
     publishers: list[Publisher[Any]],
     map_dir: Path | None,
-) -> None:
+) -> MappingTask:
     """SLAM on the scans, sharing the fusion task's estimator (scan matches correct it)."""
     assert state.estimator is not None
     mapping = MappingTask(
@@ -243,10 +315,7 @@ def _start_mapping(
         map_dir=map_dir,
     )
     tg.create_task(mapping.run(), name="mapping")
-
-
-def _safety_seen(safety: SafetySensors, clock: Clock, name: str, _sample: object) -> None:
-    safety.seen(name, clock.now())
+    return mapping
 
 
 def _publish(

@@ -42,7 +42,7 @@ def _sim_config(folder: Path, *, time_scale: float) -> Path:
 def daemon(short_tmp: Path, zenoh_files: tuple[Path, Path]) -> Iterator[subprocess.Popen[str]]:
     daemon_cfg, _ = zenoh_files
     command = [
-        sys.executable, "-m", "ductd.cli", "sim",
+        sys.executable, "-m", "ductd.cli", "sim", "--manual",
         "--config", str(CONFIGS / "robot.toml"),
         "--sim", str(_sim_config(short_tmp, time_scale=4.0)),
         "--zenoh", str(daemon_cfg),

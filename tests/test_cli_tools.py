@@ -38,7 +38,7 @@ def test_world_check_draw_generate(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def _sim(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "ductd.cli", "sim", "--duration", "1", *args],
+        [sys.executable, "-m", "ductd.cli", "sim", "--manual", "--duration", "1", *args],
         capture_output=True,
         text=True,
         timeout=60,

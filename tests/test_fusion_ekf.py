@@ -222,3 +222,36 @@ def test_reset_pose_moves_the_map_pose_but_not_the_odom_pose() -> None:
     assert ekf.odom_pose == pytest.approx(odom_before)
     with pytest.raises(ValueError, match="3x3"):
         ekf.reset_pose((0.0, 0.0, 0.0), np.eye(2))
+
+
+def _correlated_ekf() -> PoseEkf:
+    """An EKF that drove a curve: its x, y and heading errors are correlated."""
+    ekf = PoseEkf(FusionConfig(initial_yaw_std_rad=0.05), wheel_base_m=BASE_M)
+    for k in range(200):
+        ekf.predict(0.02, 0.0018 + 0.0004 * math.sin(0.05 * k), 0.0022)
+    return ekf
+
+
+def test_a_fixed_direction_is_never_moved_by_a_pose_update() -> None:
+    """Along a featureless duct (here: along x) a scan match says nothing; with that
+    direction fixed, a correction across it and of the heading leaves x alone, though
+    the state's correlations would otherwise move it (checked without ``fixed``)."""
+    along = np.array([[1.0], [0.0], [0.0]])
+    r = np.diag([1e4, 1e-4, 1e-4])
+    free = _correlated_ekf()
+    pinned = _correlated_ekf()
+    x0, y0, t0 = pinned.map_pose
+    z = (x0, y0 + 0.03, t0 + 0.02)
+    assert free.update_pose(z, r).accepted
+    odom_before = pinned.odom_pose
+    result = pinned.update_pose(z, r, fixed=along)
+    assert result.accepted
+    assert abs(free.map_pose[0] - x0) > 1e-3  # the correlations move x ...
+    assert pinned.map_pose[0] == pytest.approx(x0, abs=1e-12)  # ... unless it is fixed
+    assert pinned.map_pose[1] == pytest.approx(free.map_pose[1], abs=5e-3)
+    assert abs(wrap_angle(pinned.map_pose[2] - t0)) > 0.01  # the heading was corrected
+    assert is_spd(pinned.P)
+    assert pinned.P[0, 0] >= free.P[0, 0]  # less was learnt about x
+    assert pinned.odom_pose == pytest.approx(odom_before)  # the jump went into map -> odom
+    with pytest.raises(ValueError, match="finite"):
+        pinned.update_pose(z, r, fixed=np.array([[math.nan], [0.0], [0.0]]))

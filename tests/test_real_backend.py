@@ -64,6 +64,9 @@ def hardware(short_tmp: Path) -> Iterator[Hardware]:
     with UrgEmulator(short_tmp / "ttyACM0") as urg, FakePigpiod() as pigpiod:
         board = SimavrBoard()
         try:
+            # the ceiling sensor sees a duct's ceiling (0.5 V: 25 cm); at 0 V, no signal,
+            # the interlock would hold the motors
+            board.set_adc_mv(0, 500)
             base = load_robot_config(CONFIGS / "robot.toml")
             devices = base.devices.model_dump() | {
                 "backend": "real",

@@ -25,6 +25,9 @@ from .simrun import forward, run_sim
 #: Metal-floor slip without the bursts: a burst turns an open-loop robot into the wall,
 #: which is realistic but not what these tests are about.
 STEADY = {"mean": 0.02, "std": 0.02, "burst_prob_per_s": 0.0}
+#: The simulator's own collisions and falls: without the interlock, which stops the robot
+#: before any of them (tests/test_interlock_sim.py).
+NO_INTERLOCK = {"interlock": False}
 
 
 @pytest.mark.parametrize(
@@ -35,7 +38,12 @@ def test_driving_into_a_hazard_is_one_collision_published_and_counted(
     zenoh_endpoint: str, world: str, kind: str
 ) -> None:
     run = run_sim(
-        WORLDS / f"{world}.toml", zenoh_endpoint, duration_s=16.0, drive=forward(0.1), slip=STEADY
+        WORLDS / f"{world}.toml",
+        zenoh_endpoint,
+        duration_s=16.0,
+        drive=forward(0.1),
+        slip=STEADY,
+        daemon_options=NO_INTERLOCK,
     )
     events = run.of("sim/events")
     assert [e.kind for e in events] == [kind], events
@@ -55,6 +63,7 @@ def test_driving_into_a_hole_is_a_fall_that_ends_the_run(zenoh_endpoint: str) ->
         duration_s=30.0,
         drive=forward(0.1),
         slip=STEADY,
+        daemon_options=NO_INTERLOCK,
     )
     assert [e.kind for e in run.of("sim/events")] == ["fall"]
     assert run.result.counters["sim_fall"] == 1

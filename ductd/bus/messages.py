@@ -105,3 +105,23 @@ class DaemonStatus(_Message):
     rates_hz: dict[str, float] = Field(default_factory=dict)
     counters: dict[str, int] = Field(default_factory=dict)
     time_scale: float = 1.0
+    cpu: dict[str, tuple[float, float, float, float]] | None = Field(
+        None,
+        description="processor profile of the last few wall seconds, when the daemon runs "
+        "its profiler: per task, then '(event loop)', '(other threads)', '(process)': "
+        "(CPU % of one core, CPU s, wake-ups per s, longest step ms); see ductd/profile.py",
+    )
+
+
+class MissionState(_Message):
+    """``mission``: the behaviour state, the goal and the navigation status."""
+
+    stamp_s: float
+    state: str = Field(description="behaviour state (idle, snooze, navigate, ...)")
+    reason: str = Field("", description="why the last transition happened")
+    goal: tuple[float, float] | None = Field(None, description="current goal, map frame")
+    nav_status: str = "idle"
+    nav_reason: str = ""
+    distance_remaining_m: float = 0.0
+    hazards: int = Field(0, ge=0, description="hazards found so far")
+    goals: int = Field(0, ge=0, description="goals sent so far")

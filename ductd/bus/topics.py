@@ -30,6 +30,7 @@ from .messages import (
     DaemonStatus,
     GroundTruthPose,
     LogEvent,
+    MissionState,
     MotorState,
     PoseEstimateMessage,
     SimEventMessage,
@@ -244,6 +245,7 @@ POSE = Topic("pose", json_codec(PoseEstimateMessage))
 STATUS = Topic("status", json_codec(DaemonStatus))
 CLOCK = Topic("clock", json_codec(ClockTick))
 EVENTS = Topic("events", json_codec(LogEvent))
+MISSION = Topic("mission", json_codec(MissionState))
 SIM_POSE = Topic("sim/pose", json_codec(GroundTruthPose))
 SIM_EVENTS = Topic("sim/events", json_codec(SimEventMessage))
 CMD_VEL = Topic("cmd/vel", json_codec(VelocityCommand))
@@ -265,6 +267,7 @@ ALL_TOPICS: tuple[Topic[Any], ...] = (
     STATUS,
     CLOCK,
     EVENTS,
+    MISSION,
     SIM_POSE,
     SIM_EVENTS,
     CMD_VEL,

@@ -262,13 +262,31 @@ class PoseEkf:
         self.last_gyro_update = result
         return result
 
-    def update_pose(self, z: tuple[float, float, float] | Array, R: Array) -> UpdateResult:
+    def update_pose(
+        self,
+        z: tuple[float, float, float] | Array,
+        R: Array,
+        fixed: Array | None = None,
+    ) -> UpdateResult:
         """Correct with a scan-match pose ``z = (x_m, y_m, theta_rad)`` in ``map`` and its
-        3x3 covariance ``R`` (large along directions the scan cannot constrain)."""
+        3x3 covariance ``R`` (large along directions the scan cannot constrain).
+
+        ``fixed`` (3, m): directions of the pose (columns, e.g. ``(1, 0, 0)`` along a
+        duct on the x axis) the scan does not constrain at all. The update then does not
+        move the pose along them, not even through the state's correlations (the gain is
+        projected off them; the covariance follows in Joseph form, which holds for any
+        gain): with the wheels the only reference along a featureless duct, a small
+        heading correction must not slide the robot along it.
+        """
         zv = np.asarray(z, dtype=float).reshape(3, 1)
         rm = np.asarray(R, dtype=float)
         if rm.shape != (3, 3):
             raise ValueError(f"R must be 3x3, got shape {rm.shape}")
+        fixed_dirs = None if fixed is None else np.asarray(fixed, dtype=float).reshape(3, -1)
+        if fixed_dirs is not None and fixed_dirs.shape[1] == 0:
+            fixed_dirs = None
+        if fixed_dirs is not None and not np.all(np.isfinite(fixed_dirs)):
+            raise ValueError("fixed directions must be finite")
         if not (np.all(np.isfinite(zv)) and np.all(np.isfinite(rm))):
             self.invalid_pose_updates += 1
             result = _invalid(self.pose_gate, 3)
@@ -289,7 +307,12 @@ class PoseEkf:
                 # uncertainty by the disagreement so the match pulls it most of the way.
                 self._kf.P[:3, :3] += y @ y.T
             odom_before = self.odom_pose
-            self._kf.update(zv, _constant(H_POSE), _observe(H_POSE), R=rm, residual=pose_residual)
+            if fixed_dirs is None:
+                self._kf.update(
+                    zv, _constant(H_POSE), _observe(H_POSE), R=rm, residual=pose_residual
+                )
+            else:
+                self._projected_update(y, rm, fixed_dirs)
             self._after_update()
             # The jump goes into map -> odom, so the odom pose does not move.
             self._map_to_odom = compose_pose(self.map_pose, invert_pose(odom_before))
@@ -328,6 +351,20 @@ class PoseEkf:
             return y, s, float(y[0, 0] ** 2 / s[0, 0])
         nis = float((y.T @ np.linalg.solve(s, y))[0, 0])
         return y, s, nis
+
+    def _projected_update(self, y: Array, r: Array, fixed: Array) -> None:
+        """A pose update whose gain cannot move the pose along ``fixed`` (see update_pose)."""
+        kf = self._kf
+        s = H_POSE @ kf.P @ H_POSE.T + r
+        gain = kf.P @ H_POSE.T @ np.linalg.inv(s)
+        embed = np.zeros((STATE_DIM, fixed.shape[1]))
+        embed[:3] = fixed
+        basis, _ = np.linalg.qr(embed)
+        gain = gain - basis @ (basis.T @ gain)
+        i_kh = np.eye(STATE_DIM) - gain @ H_POSE
+        kf.x = kf.x + gain @ y
+        kf.P = symmetric(i_kh @ kf.P @ i_kh.T + gain @ r @ gain.T)
+        kf.y, kf.S, kf.K = y, s, gain
 
     def _scalar_update(self, y: Array, h: Array, var: float) -> None:
         """A one-dimensional update in closed form, on the filterpy filter's own state.

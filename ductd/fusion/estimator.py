@@ -123,8 +123,16 @@ class PoseEstimator:
         var = self.config.gyro.gyro_var_rad2_s2 if variance is None else variance
         self._gyro.append((t_s, omega_z_rad_s, var))
 
-    def on_scan_match(self, t_s: float, pose: Pose | Array, covariance: Array) -> Poses:
-        """A scan-match pose (x_m, y_m, yaw_rad) in ``map``, stamped with the scan's time."""
+    def on_scan_match(
+        self,
+        t_s: float,
+        pose: Pose | Array,
+        covariance: Array,
+        fixed: Array | None = None,
+    ) -> Poses:
+        """A scan-match pose (x_m, y_m, yaw_rad) in ``map``, stamped with the scan's time;
+        ``fixed`` (3, m): pure translations the scan does not constrain at all (see
+        ``PoseEkf.update_pose``; a translation stays one when brought forward)."""
         z = np.asarray(pose, dtype=float).reshape(3)
         r = np.asarray(covariance, dtype=float)
         moved = self._bring_forward(t_s, z, r)
@@ -132,7 +140,7 @@ class PoseEstimator:
             self.stale_scan_matches += 1
             return self.poses
         z, r = moved
-        result = self.ekf.update_pose(z, r)
+        result = self.ekf.update_pose(z, r, fixed)
         if result.accepted:
             self._check_travel(t_s, z, r)
         return self.poses

@@ -93,6 +93,12 @@ class OccupancyGrid:
     def clear(self) -> None:
         self._tiles.clear()
 
+    def copy(self) -> OccupancyGrid:
+        """An independent copy (the tiles' cells copied), e.g. to write from another thread."""
+        out = OccupancyGrid(self.config)
+        out._tiles = {key: tile.copy() for key, tile in self._tiles.items()}
+        return out
+
     def drop_tiles_beyond(self, centre_xy: npt.ArrayLike, radius_m: float) -> int:
         """Forget the tiles whose centre is farther than ``radius_m``; returns how many."""
         cx, cy = (float(v) for v in np.asarray(centre_xy, dtype=np.float64)[:2])
@@ -174,12 +180,18 @@ class OccupancyGrid:
     # -- updates -----------------------------------------------------------------------
 
     def insert_scan(
-        self, origin_xy: npt.ArrayLike, endpoints_xy: npt.ArrayLike, hit: npt.ArrayLike
+        self,
+        origin_xy: npt.ArrayLike,
+        endpoints_xy: npt.ArrayLike,
+        hit: npt.ArrayLike,
+        weight: float = 1.0,
     ) -> None:
         """Clear the cells along each beam and mark the end points of beams with ``hit``.
 
         ``endpoints_xy`` (n, 2) in the map frame; a beam with ``hit == False`` only
         clears space (its end point is where clearing stops). Non-finite rows are ignored.
+        ``weight`` scales both log-odds steps: a keyframe standing for the several scans
+        taken near it counts as that many observations.
         """
         origin = np.asarray(origin_xy, dtype=np.float64).reshape(2)
         ends = np.asarray(endpoints_xy, dtype=np.float64).reshape(-1, 2)
@@ -200,8 +212,8 @@ class OccupancyGrid:
         free &= ~occupied
         values = win.values
         cfg = self.config
-        values[free] += np.float32(cfg.logodds_miss)
-        values[occupied] += np.float32(cfg.logodds_hit)
+        values[free] += np.float32(weight * cfg.logodds_miss)
+        values[occupied] += np.float32(weight * cfg.logodds_hit)
         touched = free | occupied
         np.clip(values, cfg.logodds_min, cfg.logodds_max, out=values)
         self._store(win, touched)

@@ -51,12 +51,31 @@ class MatcherConfig:
     hit_distance_m: float = 0.08  # a point this close to a wall counts for the score
     max_variance: float = 1e4  # cap of a covariance eigenvalue (m^2 or rad^2)
     max_points: int = 400  # points used for matching (evenly thinned)
+    # the prediction's covariance is widened by these before it regularises the match, so
+    # the match says what the scan says (a filter fuses it with the same prediction)
+    prior_floor_m: float = 0.10
+    prior_floor_rad: float = 0.10
+    # surface normals: a line fitted to each point's scan neighbours within this radius
+    normal_radius_m: float = 0.15
+    normal_max_neighbours: int = 48  # on each side, in scan order
+    normal_min_points: int = 5
+    normal_max_thickness: float = 0.25  # sd across / sd along the fitted line, at most
+    # a point informs the pose only on a mapped wall that faces its way: a probe along
+    # its normal must get away from the walls by this fraction of its length
+    normal_probe_m: float = 0.15
+    normal_min_alignment: float = 0.5
+    # a direction of the pose with less information than this many ideal points (a point
+    # on a wall facing it, at 1 m lever arm for the heading) is unconstrained: the match
+    # does not move along it and its variance is max_variance
+    min_constraint_points: float = 4.0
+    rotation_scale_m: float = 1.0  # metres per radian when comparing directions
 
 
 @dataclass(frozen=True, slots=True)
 class MatchResult:
     pose: FloatArray  # (3,) map frame
-    covariance: FloatArray  # (3, 3) from the scan alone
+    covariance: FloatArray  # (3, 3) from the scan alone; max_variance along free directions
+    information: FloatArray  # (3, 3) from the scan alone; zero along free directions
     score: float  # fraction of points within hit_distance_m of a wall
     iterations: int
     points_used: int
@@ -145,40 +164,106 @@ def match_scan(
     prior_covariance: npt.ArrayLike,
     config: MatcherConfig | None = None,
 ) -> MatchResult:
-    """Refine ``prior_pose`` so the scan points ``(n, 2)`` (robot frame) lie on the walls."""
+    """Refine ``prior_pose`` so the scan points ``(n, 2)`` (robot frame) lie on the walls.
+
+    Only the directions the scan constrains (``constrained_basis``) are refined; along
+    the others the pose stays at the prior and the covariance is ``max_variance``.
+    """
     cfg = config or MatcherConfig()
     pts = thin_points(np.asarray(points_xy, dtype=np.float64).reshape(-1, 2), cfg.max_points)
     prior = np.asarray(prior_pose, dtype=np.float64).copy()
-    prior_info = np.linalg.inv(_regularised(np.asarray(prior_covariance, dtype=np.float64)))
+    floor = np.diag([cfg.prior_floor_m**2, cfg.prior_floor_m**2, cfg.prior_floor_rad**2])
+    prior_cov = _regularised(np.asarray(prior_covariance, dtype=np.float64))
+    prior_info = np.linalg.inv(prior_cov + floor)
+    normals = scan_normals(pts, cfg)
+    unit_info = 1.0 / (cfg.sigma_m**2 * cfg.correlation)  # one point, on a wall facing it
+    near = _facing_walls(field, pts, prior, normals, field.max_distance_m, cfg)
+    seen = normals * near[:, None]
+    basis = constrained_basis(_normal_information(seen, pts, prior, unit_info), unit_info, cfg)
     pose = prior.copy()
     iterations = 0
-    info_scan = np.zeros((3, 3))
-    for iterations in range(1, cfg.iterations + 1):  # noqa: B007 (used after the loop)
-        residual, jac, weight = _linearise(field, pts, pose, cfg)
-        info_scan = (jac * weight[:, None]).T @ jac / (cfg.sigma_m**2 * cfg.correlation)
-        grad_scan = (jac * weight[:, None]).T @ residual / (cfg.sigma_m**2 * cfg.correlation)
-        offset = pose - prior
-        offset[2] = wrap_angle(offset[2])
-        hessian = info_scan + prior_info
-        gradient = grad_scan + prior_info @ offset
-        step = -np.linalg.solve(hessian, gradient)
-        pose = pose + step
-        pose[2] = float(wrap_angle(pose[2]))
-        if abs(step[0]) + abs(step[1]) < cfg.converged_step_m and abs(step[2]) < (
-            cfg.converged_step_rad
-        ):
-            break
-    residual, jac, weight = _linearise(field, pts, pose, cfg)
-    normals_jac = _normal_jacobian(pts, pose)
-    weight = weight * np.any(normals_jac != 0.0, axis=1)
-    info_scan = (normals_jac * weight[:, None]).T @ normals_jac / (cfg.sigma_m**2 * cfg.correlation)
+    if basis.shape[1]:
+        for iterations in range(1, cfg.iterations + 1):  # noqa: B007 (used after the loop)
+            residual, jac, weight = _linearise(field, pts, pose, cfg)
+            info_scan = (jac * weight[:, None]).T @ jac * unit_info
+            grad_scan = (jac * weight[:, None]).T @ residual * unit_info
+            offset = pose - prior
+            offset[2] = wrap_angle(offset[2])
+            hessian = basis.T @ (info_scan + prior_info) @ basis
+            gradient = basis.T @ (grad_scan + prior_info @ offset)
+            step = -basis @ np.linalg.solve(hessian, gradient)
+            pose = pose + step
+            pose[2] = float(wrap_angle(pose[2]))
+            if abs(step[0]) + abs(step[1]) < cfg.converged_step_m and abs(step[2]) < (
+                cfg.converged_step_rad
+            ):
+                break
+    # the information of the points that landed on a wall facing them; whatever the
+    # iterations moved along a direction those leave free is taken back
+    on_wall = _facing_walls(field, pts, pose, normals, cfg.hit_distance_m, cfg)
+    info = _normal_information(normals * on_wall[:, None], pts, pose, unit_info)
+    final_basis = constrained_basis(info, unit_info, cfg)
+    pose = _keep_along(prior, pose, final_basis, cfg)
     return MatchResult(
         pose=pose,
-        covariance=covariance_from_information(info_scan, cfg.max_variance),
+        covariance=covariance_in_basis(info, final_basis, cfg),
+        information=information_in_basis(info, final_basis, cfg),
         score=_score(field, pts, pose, cfg.hit_distance_m),
         iterations=iterations,
         points_used=int(pts.shape[0]),
     )
+
+
+def _facing_walls(
+    field: DistanceField,
+    pts: FloatArray,
+    pose: FloatArray,
+    normals: FloatArray,
+    max_distance_m: float,
+    cfg: MatcherConfig,
+) -> BoolArray:
+    """Points with a normal, within ``max_distance_m`` of a mapped wall that faces them
+    (at ``pose``): a step of ``normal_probe_m`` along the normal, one way or the other,
+    gets away from the walls by at least ``normal_min_alignment`` of the step, and a
+    step of half that along the tangent, either way, stays as close to one. Not so for a
+    point matched along a wall, onto the end of a mapped wall or into a corner."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    world = np.column_stack(
+        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
+    )
+    dist, _, _, inside = field.lookup(world)
+    normal = np.column_stack(
+        [c * normals[:, 0] - s * normals[:, 1], s * normals[:, 0] + c * normals[:, 1]]
+    )
+    tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+    probe = cfg.normal_probe_m
+
+    def distance_at(offset: FloatArray) -> FloatArray:
+        return field.lookup(world + offset)[0]
+
+    rise = np.maximum(distance_at(probe * normal), distance_at(-probe * normal)) - dist
+    along = np.maximum(distance_at(0.5 * probe * tangent), distance_at(-0.5 * probe * tangent))
+    has_normal = np.any(normals != 0.0, axis=1)
+    close = dist < min(max_distance_m, 0.999 * field.max_distance_m)
+    facing = rise >= cfg.normal_min_alignment * probe
+    continues = along - dist <= 0.5 * (1.0 - cfg.normal_min_alignment) * probe
+    return np.asarray(inside & close & facing & continues & has_normal, dtype=np.bool_)
+
+
+def _keep_along(
+    prior: FloatArray, pose: FloatArray, basis: FloatArray, cfg: MatcherConfig
+) -> FloatArray:
+    """``pose`` moved back to ``prior`` along every direction outside ``basis``."""
+    if basis.shape[1] == 3:
+        return pose
+    scale = np.array([1.0, 1.0, 1.0 / cfg.rotation_scale_m])
+    offset = pose - prior
+    offset[2] = wrap_angle(offset[2])
+    unit = basis / scale[:, None]
+    kept = (unit @ (unit.T @ (offset / scale))) * scale
+    out = prior + kept
+    out[2] = float(wrap_angle(out[2]))
+    return np.asarray(out, dtype=np.float64)
 
 
 def _linearise(
@@ -198,31 +283,135 @@ def _linearise(
     return dist, jac, weight
 
 
-def _normal_jacobian(pts: FloatArray, pose: FloatArray, max_gap_m: float = 0.15) -> FloatArray:
-    """Point-to-line Jacobians (n, 3) from the scan's own surface normals at ``pose``.
+def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
+    """Unit surface normals (n, 2) in the robot frame; ``(0, 0)`` where there is none.
 
-    The normal of point i is perpendicular to ``p[i+1] - p[i-1]``; a point whose
-    neighbours are farther than ``max_gap_m`` (an edge, a lone return) gets a zero row.
-    The information ``J^T J`` of these rows is the scan's: free of the staircase a
-    rasterised wall leaves in the distance field's gradient.
+    Each point's normal is that of a line fitted (principal axes of the scatter) to its
+    scan-order neighbours within ``normal_radius_m``: every consecutive neighbour out to
+    the farthest one within the radius, found by bisection over the offset on each side.
+    Points with too few neighbours, or a scatter too thick for a line (a corner, clutter),
+    get no normal. A wide fit matters: neighbouring beams of a wall close to the laser are
+    a few millimetres apart, and their range noise would turn the normal of a two-point
+    tangent anywhere, inventing information along a featureless duct.
     """
     n = pts.shape[0]
-    jac = np.zeros((n, 3))
-    if n < 3:
-        return jac
+    out = np.zeros((n, 2))
+    if n < cfg.normal_min_points:
+        return out
+    index = np.arange(n)
+    r2 = cfg.normal_radius_m**2
+    reach = []
+    for sign, room in ((-1, index), (1, n - 1 - index)):
+        lo = np.zeros(n, dtype=np.intp)
+        hi = np.minimum(room, cfg.normal_max_neighbours)
+        while np.any(lo < hi):
+            mid = (lo + hi + 1) // 2
+            d = pts[index + sign * mid] - pts
+            inside = d[:, 0] ** 2 + d[:, 1] ** 2 <= r2
+            lo = np.where(inside, mid, lo)
+            hi = np.where(inside, hi, mid - 1)
+        reach.append(lo)
+    first, last = index - reach[0], index + reach[1] + 1  # window [first, last)
+    centred = pts - pts.mean(axis=0)
+    x, y = centred[:, 0], centred[:, 1]
+    sums = np.zeros((n + 1, 5))
+    np.cumsum(np.column_stack([x, y, x * x, y * y, x * y]), axis=0, out=sums[1:])
+    window = sums[last] - sums[first]
+    count = (last - first).astype(np.float64)
+    mx, my = window[:, 0] / count, window[:, 1] / count
+    sxx = window[:, 2] / count - mx * mx
+    syy = window[:, 3] / count - my * my
+    sxy = window[:, 4] / count - mx * my
+    half_diff = 0.5 * (sxx - syy)
+    root = np.sqrt(half_diff**2 + sxy**2)
+    along = 0.5 * (sxx + syy) + root
+    across = np.maximum(0.5 * (sxx + syy) - root, 0.0)
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
+    ok = (
+        (count >= cfg.normal_min_points)
+        & (along > 0.0)
+        & (across <= cfg.normal_max_thickness**2 * along)
+    )
+    out[:, 0] = np.where(ok, -np.sin(phi), 0.0)
+    out[:, 1] = np.where(ok, np.cos(phi), 0.0)
+    return out
+
+
+def _normal_information(
+    normals: FloatArray, pts: FloatArray, pose: FloatArray, unit_info: float
+) -> FloatArray:
+    """Point-to-line information (3, 3) of the scan at ``pose``: rows ``[n, n x p]`` of
+    the map-frame normals and points. Free of the staircase a rasterised wall leaves in
+    the distance field's gradient."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    tangent = pts[2:] - pts[:-2]
-    length = np.hypot(tangent[:, 0], tangent[:, 1])
-    ok = (length > 1e-9) & (length <= 2.0 * max_gap_m)
-    safe = np.where(ok, length, 1.0)
-    tx, ty = tangent[:, 0] / safe, tangent[:, 1] / safe
-    nx_r, ny_r = -ty, tx  # robot-frame normal
-    nx, ny = c * nx_r - s * ny_r, s * nx_r + c * ny_r
-    px, py = pts[1:-1, 0], pts[1:-1, 1]
-    rx, ry = c * px - s * py, s * px + c * py
-    inner = np.column_stack([nx, ny, -nx * ry + ny * rx])
-    jac[1:-1] = inner * ok[:, None]
-    return jac
+    nx = c * normals[:, 0] - s * normals[:, 1]
+    ny = s * normals[:, 0] + c * normals[:, 1]
+    rx = c * pts[:, 0] - s * pts[:, 1]
+    ry = s * pts[:, 0] + c * pts[:, 1]
+    jac = np.column_stack([nx, ny, -nx * ry + ny * rx])
+    return np.asarray(jac.T @ jac * unit_info, dtype=np.float64)
+
+
+def constrained_basis(info: FloatArray, unit_info: float, cfg: MatcherConfig) -> FloatArray:
+    """The directions (3, k) of the pose that ``info`` constrains, as pose-space columns
+    (orthonormal in metres and radians x ``rotation_scale_m``).
+
+    A direction is constrained when it holds the information of at least
+    ``min_constraint_points`` ideal points. The one degeneracy a planar scan has in
+    practice, parallel walls, leaves a pure translation along them free: that direction
+    is taken from the translation block alone (a heading component of it would be noise,
+    and would let every heading correction slide the pose along the duct); the rest is
+    split by the eigenvectors of what remains.
+    """
+    threshold = cfg.min_constraint_points * unit_info
+    scale = np.array([1.0, 1.0, 1.0 / cfg.rotation_scale_m])  # u = pose / scale
+    scaled = info * scale[:, None] * scale[None, :]
+    t_val, t_vec = np.linalg.eigh(0.5 * (info[:2, :2] + info[:2, :2].T))
+    candidates = np.eye(3)
+    if t_val[1] < threshold:  # no wall at all: at most the heading
+        candidates = np.array([[0.0], [0.0], [1.0]])
+    elif t_val[0] < threshold:  # parallel walls: free along them
+        candidates = np.array([[t_vec[0, 1], 0.0], [t_vec[1, 1], 0.0], [0.0, 1.0]])
+    reduced = candidates.T @ scaled @ candidates
+    eigval, eigvec = np.linalg.eigh(0.5 * (reduced + reduced.T))
+    unit = candidates @ eigvec[:, eigval >= threshold]
+    return np.asarray(unit * scale[:, None], dtype=np.float64)
+
+
+def covariance_in_basis(info: FloatArray, basis: FloatArray, cfg: MatcherConfig) -> FloatArray:
+    """Covariance (3, 3) of ``info`` restricted to the directions ``basis``
+    (``constrained_basis``); ``max_variance`` along every other direction."""
+    scale = np.array([1.0, 1.0, 1.0 / cfg.rotation_scale_m])
+    unit = basis / scale[:, None]  # orthonormal columns in u = pose / scale
+    k = unit.shape[1]
+    free = _orthogonal_complement(unit)
+    cov_u = free @ free.T * cfg.max_variance
+    if k:
+        scaled_info = info * scale[:, None] * scale[None, :]
+        reduced = unit.T @ scaled_info @ unit
+        reduced_cov = covariance_from_information(reduced, cfg.max_variance)
+        cov_u = cov_u + unit @ reduced_cov @ unit.T
+    cov = cov_u * scale[:, None] * scale[None, :]
+    return np.asarray(0.5 * (cov + cov.T), dtype=np.float64)
+
+
+def information_in_basis(info: FloatArray, basis: FloatArray, cfg: MatcherConfig) -> FloatArray:
+    """``info`` (3, 3) with every direction outside ``basis`` (``constrained_basis``)
+    projected out: a rank-deficient information, zero along the free directions."""
+    scale = np.array([1.0, 1.0, 1.0 / cfg.rotation_scale_m])
+    unit = basis / scale[:, None]
+    projector = unit @ unit.T  # in u = pose / scale
+    scaled = info * scale[:, None] * scale[None, :]
+    kept = projector @ scaled @ projector
+    out = kept / scale[:, None] / scale[None, :]
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+
+
+def _orthogonal_complement(unit: FloatArray) -> FloatArray:
+    """Orthonormal columns spanning what the orthonormal columns ``unit`` (3, k) do not."""
+    projector = np.eye(3) - unit @ unit.T
+    eigval, eigvec = np.linalg.eigh(projector)
+    return np.asarray(eigvec[:, eigval > 0.5], dtype=np.float64)
 
 
 def _score(field: DistanceField, pts: FloatArray, pose: FloatArray, hit_m: float) -> float:
@@ -262,6 +451,10 @@ class SearchWindow:
     likelihood_sigma_m: float = 0.05
     max_points: int = 200
     keep_coarse: int = 6  # coarse cells refined at full resolution
+    # the covariance: the response at full resolution over +-half_xy_m around the best
+    # pose (and one angle step either side), each pose weighted by
+    # exp(response_points * (score - best)) (the points are not independent)
+    response_points: float = 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,7 +489,6 @@ def correlative_search(
     flat_best = np.argsort(coarse_scores.ravel())[::-1][: win.keep_coarse]
     fine = (np.arange(win.coarse_factor, dtype=np.float64) - 0.5 * (win.coarse_factor - 1)) * res
     best_score, best_pose = -1.0, centre.copy()
-    samples: list[tuple[FloatArray, FloatArray]] = []
     for flat in flat_best:
         a, iy, ix = np.unravel_index(flat, coarse_scores.shape)
         base = centre[:2] + np.array([offsets[ix], offsets[iy]])
@@ -304,23 +496,45 @@ def correlative_search(
             scores = _grid_scores(likelihood, field, pts, theta, base, fine, fine)
             j = int(np.argmax(scores))
             jy, jx = divmod(j, scores.shape[1])
-            xs, ys = np.meshgrid(base[0] + fine, base[1] + fine)
-            samples.append(
-                (
-                    np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, theta)]),
-                    scores.ravel(),
-                )
-            )
             if scores[jy, jx] > best_score:
                 best_score = float(scores[jy, jx])
                 best_pose = np.array([base[0] + fine[jx], base[1] + fine[jy], theta])
-    poses = np.concatenate([p for p, _ in samples])
-    weights = np.concatenate([s for _, s in samples])
     return SearchResult(
         pose=np.array([best_pose[0], best_pose[1], float(wrap_angle(best_pose[2]))]),
         score=best_score,
-        covariance=_score_spread(poses, weights, best_pose, res, win.step_theta_rad),
+        covariance=_response_covariance(likelihood, field, pts, best_pose, win),
     )
+
+
+def _response_covariance(
+    likelihood: F32Array, field: DistanceField, pts: FloatArray, best: FloatArray, win: SearchWindow
+) -> FloatArray:
+    """Covariance (3, 3) of the search response around ``best`` (Olson 2009).
+
+    Every translation within ``half_xy_m`` at full resolution, at the best angle and one
+    step either side, is scored; the poses weighted by ``exp(response_points * (score -
+    max))`` give the covariance about their weighted mean. A ridge of equally good poses
+    (a featureless duct) spreads along it; a sharp peak (a corner) gives about a cell.
+    """
+    res = field.resolution_m
+    n = math.floor(win.half_xy_m / res)
+    offsets = np.arange(-n, n + 1, dtype=np.float64) * res
+    angles = best[2] + np.array([-1.0, 0.0, 1.0]) * win.step_theta_rad
+    scores = np.stack(
+        [
+            _grid_scores(likelihood, field, pts, theta, best[:2], offsets, offsets)
+            for theta in angles
+        ]
+    )  # (angles, ny, nx)
+    weights = np.exp(win.response_points * (scores - scores.max()))
+    da, dy, dx = np.meshgrid(angles - best[2], offsets, offsets, indexing="ij")
+    poses = np.column_stack([dx.ravel(), dy.ravel(), da.ravel()])
+    w = weights.ravel()
+    mean = w @ poses / w.sum()
+    diff = poses - mean
+    cov = (diff * w[:, None]).T @ diff / w.sum()
+    floor = np.diag([(res**2) / 12.0, (res**2) / 12.0, (win.step_theta_rad**2) / 12.0])
+    return np.asarray(cov + floor, dtype=np.float64)
 
 
 def _grid_scores(
@@ -347,17 +561,3 @@ def _grid_scores(
     values = table[iyc[:, None, :], ixc[None, :, :]]  # (ny, nx, n)
     values = values * (oky[:, None, :] & okx[None, :, :])
     return np.asarray(values.mean(axis=2), dtype=np.float64)
-
-
-def _score_spread(
-    poses: FloatArray, scores: FloatArray, best: FloatArray, res: float, step_theta: float
-) -> FloatArray:
-    """Covariance of the poses weighted by their scores, around the best pose."""
-    weights = np.maximum(scores - 0.5 * scores.max(), 0.0) if scores.size else scores
-    if weights.sum() <= 0:
-        return np.diag([1e4, 1e4, 1e4])
-    diff = poses - best
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    cov = (diff * weights[:, None]).T @ diff / weights.sum()
-    floor = np.diag([(res**2) / 12.0, (res**2) / 12.0, (step_theta**2) / 12.0])
-    return np.asarray(cov + floor, dtype=np.float64)

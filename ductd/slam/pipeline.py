@@ -27,6 +27,7 @@ so the whole trajectory follows the corrections (``trajectory``).
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -34,7 +35,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from .grid import GridConfig, OccupancyGrid
+from .grid import GridConfig, GridWindow, OccupancyGrid
 from .matcher import (
     DistanceField,
     MatcherConfig,
@@ -43,7 +44,7 @@ from .matcher import (
     match_scan,
 )
 from .posegraph import LOOP, PoseGraph
-from .se2 import between, compose, rotate_covariance, transform_points, wrap_angle
+from .se2 import between, compose, inverse, rotate_covariance, transform_points, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -161,12 +162,25 @@ class SlamConfig:
     loop_candidates: int = 2
     loop_every_keyframes: int = 2
     loop_submap_keyframes: int = 12  # either side of the candidate
+    loop_submap_stride: int = 2  # every this many of them go into its submap
     loop_search: SearchWindow = field(default_factory=SearchWindow)
     loop_min_score: float = 0.55
     loop_max_sd_m: float = 0.05
     loop_max_sd_rad: float = 0.03
+    loop_max_search_sd_m: float = 0.10  # wider spread of the search's scores: ambiguous
     loop_prune_chi2: float = 30.0
     loop_information_scale: float = 1.0
+    # bounded work per scan: the loop-closure steps (verify one candidate, optimise, part
+    # of the local grid's rebuild) run one per scan, so a scan never waits for them all
+    loop_rebuild_keyframes_per_scan: int = 12
+    # a correction moving the keyframes near the robot less than this (m, a turn counted
+    # at loop_shift_lever_m) is applied without rebuilding the local grid
+    loop_shift_rebuild_m: float = 0.02
+    loop_shift_lever_m: float = 3.0
+    # In the full map each keyframe counts as this many observations: it stands for the
+    # scans taken between it and the next (at 0.1 m/s and 0.25 m spacing, ~25), and one
+    # keyframe's view must be enough to call a cell free (4 x -0.40 < logit(0.196)).
+    map_keyframe_weight: float = 4.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,7 +199,8 @@ class ScanOutcome:
     matched: bool
     score: float
     keyframe: bool
-    loop_closed: bool
+    loop_closed: bool  # a loop-closure correction was applied with this scan
+    map_shift_m: float = 0.0  # how far it moved the keyframes at most (lever as configured)
 
 
 @dataclass
@@ -196,6 +211,17 @@ class SlamStats:
     loop_candidates: int = 0
     loops_accepted: int = 0
     loops_pruned: int = 0
+    corrections: int = 0  # optimised graphs applied
+    local_rebuilds: int = 0
+
+
+@dataclass
+class _PendingCorrection:
+    """An optimised graph waiting for its local grid, rebuilt a few keyframes per scan."""
+
+    poses: FloatArray  # (n, 3) optimised poses of the first n nodes
+    grid: OccupancyGrid
+    todo: list[int]  # keyframes still to insert
 
 
 class Slam:
@@ -214,7 +240,9 @@ class Slam:
         self._scans_since_field = 0
         self._travel_m = 0.0
         self._last_pose: FloatArray | None = None
-        self._last_loop_keyframe = -(10**9)
+        self._loop_queue: collections.deque[tuple[int, int]] = collections.deque()
+        self._loop_edges_added = False
+        self._pending: _PendingCorrection | None = None
 
     # -- per scan ----------------------------------------------------------------------
 
@@ -245,20 +273,22 @@ class Slam:
             self._travel_m += math.hypot(*(pose[:2] - self._last_pose[:2]))
         self._last_pose = pose.copy()
         is_keyframe = self._wants_keyframe(pose)
-        loop_closed = False
         if is_keyframe:
             self._add_keyframe(stamp_s, pose, points, laser)
-            loop_closed = self._try_loop_closure()
-            if loop_closed:
-                pose = self._pose_of_scan(len(self._stamps) - 1)
-                self.prior.reset(stamp_s, pose, cov)
-                self._last_pose = pose.copy()
         else:
             kf = len(self.keyframes) - 1
             self._record_scan(stamp_s, kf, between(self.graph.pose(kf), pose))
+        shift = self._loop_step(is_keyframe)
+        loop_closed = shift is not None
+        if loop_closed:
+            pose = self._pose_of_scan(len(self._stamps) - 1)
+            self.prior.reset(stamp_s, pose, cov)
+            self._last_pose = pose.copy()
         self.stats.scans += 1
         self.stats.matched += int(matched)
-        return ScanOutcome(pose, cov, matched, score, is_keyframe, loop_closed)
+        return ScanOutcome(
+            pose, cov, matched, score, is_keyframe, loop_closed, 0.0 if shift is None else shift
+        )
 
     def _local_field(self, around: FloatArray) -> DistanceField:
         cfg = self.config
@@ -269,18 +299,23 @@ class Slam:
             or moved > cfg.field_refresh_m
         ):
             half = cfg.max_range_m + cfg.field_refresh_m + cfg.field_margin_m
-            window = self.local.window_around(around[:2], half)
+            window = mapped_window(self.local, around[:2], half)
             self._field = DistanceField.from_window(window, cfg.matcher)
             self._field_centre = around[:2].copy()
             self._scans_since_field = 0
         return self._field
 
     def _insert(
-        self, grid: OccupancyGrid, pose: FloatArray, points: FloatArray, laser: FloatArray
+        self,
+        grid: OccupancyGrid,
+        pose: FloatArray,
+        points: FloatArray,
+        laser: FloatArray,
+        weight: float = 1.0,
     ) -> None:
         origin = compose(pose, laser)[:2]
         ends = transform_points(pose, points)
-        grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool))
+        grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool), weight)
 
     # -- keyframes and trajectory ------------------------------------------------------
 
@@ -336,30 +371,92 @@ class Slam:
 
     # -- loop closure ------------------------------------------------------------------
 
-    def _try_loop_closure(self) -> bool:
+    def _loop_step(self, is_keyframe: bool) -> float | None:
+        """One step of loop-closure work; the map shift when a correction was applied.
+
+        In order of priority: a pending correction's local grid gets the next keyframes
+        (applied once complete); a queued candidate is verified; verified closures are
+        optimised; at every ``loop_every_keyframes``-th keyframe, new candidates are
+        queued and the first verified.
+        """
         cfg = self.config
+        if self._pending is not None:
+            return self._continue_rebuild()
+        if self._loop_queue:
+            self._verify_next()
+            return None
+        if self._loop_edges_added:
+            self._loop_edges_added = False
+            return self._optimise()
         current = len(self.keyframes) - 1
-        if current % cfg.loop_every_keyframes:
-            return False
-        candidates = self._loop_candidates(current)
-        accepted = False
-        for candidate in candidates:
-            self.stats.loop_candidates += 1
-            edge = self._verify_loop(candidate, current)
-            if edge is None:
-                continue
+        if is_keyframe and current % cfg.loop_every_keyframes == 0:
+            self._loop_queue.extend((c, current) for c in self._loop_candidates(current))
+            if self._loop_queue:
+                self._verify_next()
+        return None
+
+    def _verify_next(self) -> None:
+        candidate, current = self._loop_queue.popleft()
+        self.stats.loop_candidates += 1
+        edge = self._verify_loop(candidate, current)
+        if edge is not None:
             z, info = edge
             self.graph.add_edge(candidate, current, z, info, LOOP)
-            accepted = True
             self.stats.loops_accepted += 1
-        if not accepted:
-            return False
-        self.graph.optimise()
-        removed = self.graph.prune_loops(cfg.loop_prune_chi2)
+            self._loop_edges_added = True
+
+    def _optimise(self) -> float | None:
+        """Optimise a copy of the graph; apply it now if it hardly moves the keyframes
+        near the robot, else once their local grid is rebuilt (``_continue_rebuild``)."""
+        cfg = self.config
+        trial = self.graph.copy()
+        trial.optimise()
+        removed = trial.prune_loops(cfg.loop_prune_chi2)
         self.stats.loops_pruned += len(removed)
-        self._last_loop_keyframe = current
-        self._rebuild_local(self.graph.pose(current))
-        return True
+        self.graph.remove_edges(removed)
+        poses = trial.poses
+        moved = pose_shift(self.graph.poses[: len(poses)], poses, cfg.loop_shift_lever_m)
+        near = np.hypot(*(poses[:, :2] - poses[-1, :2]).T) <= cfg.local_keep_m
+        if float(moved[near].max()) < cfg.loop_shift_rebuild_m:
+            return self._apply(poses, None)
+        todo = [int(k) for k in np.flatnonzero(near)]
+        self._pending = _PendingCorrection(poses, OccupancyGrid(cfg.grid), todo)
+        return None
+
+    def _continue_rebuild(self) -> float | None:
+        pending = self._pending
+        assert pending is not None
+        chunk = pending.todo[: self.config.loop_rebuild_keyframes_per_scan]
+        del pending.todo[: len(chunk)]
+        for k in chunk:
+            kf = self.keyframes[k]
+            self._insert(
+                pending.grid, pending.poses[k], kf.points_xy.astype(np.float64), kf.laser_pose
+            )
+        if pending.todo:
+            return None
+        self._pending = None
+        return self._apply(pending.poses, pending.grid)
+
+    def _apply(self, poses: FloatArray, local: OccupancyGrid | None) -> float:
+        """The optimised poses of the first n nodes; the nodes added since follow the
+        newest of those rigidly. ``local``: the local grid rebuilt at ``poses`` (the
+        keyframes added since are inserted here). Returns the largest shift."""
+        old = self.graph.poses
+        n = poses.shape[0]
+        correction = compose(poses[n - 1], inverse(old[n - 1]))  # old frame -> new frame
+        later = compose(correction, old[n:]) if old.shape[0] > n else np.zeros((0, 3))
+        new = np.vstack([poses, later])
+        self.graph.set_poses(new)
+        if local is not None:
+            for k in range(n, len(self.keyframes)):
+                kf = self.keyframes[k]
+                self._insert(local, new[k], kf.points_xy.astype(np.float64), kf.laser_pose)
+            self.local = local
+            self._field = None
+            self.stats.local_rebuilds += 1
+        self.stats.corrections += 1
+        return float(pose_shift(old, new, self.config.loop_shift_lever_m).max())
 
     def _loop_candidates(self, current: int) -> list[int]:
         cfg = self.config
@@ -388,7 +485,7 @@ class Slam:
         hi = min(current, candidate + cfg.loop_submap_keyframes + 1)
         members = [
             k
-            for k in range(lo, hi)
+            for k in range(lo, hi, cfg.loop_submap_stride)
             if travel_now - self.keyframes[k].travel_m >= 0.5 * cfg.loop_min_travel_m
         ]
         if not members:
@@ -399,50 +496,103 @@ class Slam:
             self._insert(submap, self.graph.pose(k), kf.points_xy.astype(np.float64), kf.laser_pose)
         guess = self.graph.pose(current)
         half = cfg.max_range_m + cfg.loop_search.half_xy_m + cfg.field_margin_m
-        local_field = DistanceField.from_window(submap.window_around(guess[:2], half), cfg.matcher)
+        local_field = DistanceField.from_window(mapped_window(submap, guess[:2], half), cfg.matcher)
         if not local_field.wall_count:
             return None
         points = self.keyframes[current].points_xy.astype(np.float64)
         found = correlative_search(local_field, points, guess, cfg.loop_search)
         refined = match_scan(local_field, points, found.pose, np.diag([1.0, 1.0, 0.3]), cfg.matcher)
-        sd = np.sqrt(np.linalg.eigvalsh(refined.covariance[:2, :2]).max())
-        sd_rad = math.sqrt(refined.covariance[2, 2])
         if (
             refined.score < cfg.loop_min_score
-            or sd > cfg.loop_max_sd_m
-            or sd_rad > cfg.loop_max_sd_rad
             or np.hypot(*(refined.pose[:2] - found.pose[:2])) > 2.0 * cfg.grid.resolution_m * 4
         ):
             return None
+        info = loop_information(refined.information, found.covariance, cfg.loop_max_search_sd_m)
+        if not well_constrained(info, cfg.loop_max_sd_m, cfg.loop_max_sd_rad):
+            return None
         z = between(self.graph.pose(candidate), refined.pose)
-        info = np.asarray(np.linalg.inv(refined.covariance), dtype=np.float64)
-        info *= cfg.loop_information_scale
-        return z, info
-
-    def _rebuild_local(self, around: FloatArray) -> None:
-        """The local grid again, from the keyframes near ``around`` at their new poses."""
-        self.local.clear()
-        poses = self.graph.poses
-        dist = np.hypot(*(poses[:, :2] - around[:2]).T)
-        for k in np.flatnonzero(dist <= self.config.local_keep_m):
-            kf = self.keyframes[int(k)]
-            self._insert(self.local, poses[k], kf.points_xy.astype(np.float64), kf.laser_pose)
-        self._field = None
+        # the edge's error is expressed in the frame of the measured pose
+        info = rotate_covariance(info, -float(refined.pose[2])) * cfg.loop_information_scale
+        return z, 0.5 * (info + info.T)
 
     # -- the map -----------------------------------------------------------------------
 
     def finish(self) -> None:
-        """A last optimisation (no-op without loop closures)."""
+        """The loop-closure work still queued, then a last optimisation (no-op without
+        loop closures)."""
+        while self._loop_queue:
+            self._verify_next()
+        if self._pending is not None:
+            self.graph.set_poses(self._pending.poses)
+            self._pending = None
         if any(e.kind == LOOP for e in self.graph.edges):
             self.graph.optimise()
+            removed = self.graph.prune_loops(self.config.loop_prune_chi2)
+            self.stats.loops_pruned += len(removed)
 
     def build_map(self, grid_config: GridConfig | None = None) -> OccupancyGrid:
         """All keyframes inserted at their corrected poses into a new grid."""
         grid = OccupancyGrid(grid_config or self.config.grid)
         poses = self.graph.poses
+        weight = self.config.map_keyframe_weight
         for kf in self.keyframes:
-            self._insert(grid, poses[kf.node], kf.points_xy.astype(np.float64), kf.laser_pose)
+            points = kf.points_xy.astype(np.float64)
+            self._insert(grid, poses[kf.node], points, kf.laser_pose, weight)
         return grid
+
+
+def mapped_window(grid: OccupancyGrid, centre_xy: FloatArray, half_m: float) -> GridWindow:
+    """The square window of ``grid`` around ``centre_xy``, cropped to the grid's tiles
+    (a duct's map is a ribbon: most of the square would be never-seen cells)."""
+    res = grid.resolution_m
+    half = math.ceil(half_m / res)
+    cx, cy = math.floor(centre_xy[0] / res), math.floor(centre_xy[1] / res)
+    bx0, by0, bx1, by1 = grid.bounds_cells()
+    ix0, iy0 = max(cx - half, bx0), max(cy - half, by0)
+    ix1, iy1 = min(cx + half + 1, bx1), min(cy + half + 1, by1)
+    if ix1 <= ix0 or iy1 <= iy0:
+        return grid.window(cx, cy, 1, 1)
+    return grid.window(ix0, iy0, ix1 - ix0, iy1 - iy0)
+
+
+def pose_shift(before: FloatArray, after: FloatArray, lever_m: float) -> FloatArray:
+    """How far each pose moved (n,): translation plus the turn at ``lever_m``."""
+    turn = np.abs(wrap_angle(after[:, 2] - before[:, 2]))
+    return np.asarray(np.hypot(*(after[:, :2] - before[:, :2]).T) + lever_m * turn)
+
+
+def loop_information(
+    match_information: FloatArray, search_covariance: FloatArray, max_search_sd_m: float
+) -> FloatArray:
+    """A loop closure's information (3, 3, map frame): the refined match's, minus every
+    translation along which the correlative search's scores spread wider than
+    ``max_search_sd_m`` (a ridge of equally good poses along a duct: Olson 2009's
+    covariance of the response), so an ambiguous direction carries no information."""
+    eigval, eigvec = np.linalg.eigh(0.5 * (search_covariance[:2, :2] + search_covariance[:2, :2].T))
+    info = match_information.copy()
+    for k in np.flatnonzero(eigval > max_search_sd_m**2):
+        direction = np.array([eigvec[0, k], eigvec[1, k], 0.0])
+        projector = np.eye(3) - np.outer(direction, direction)
+        info = projector @ info @ projector
+    return np.asarray(0.5 * (info + info.T), dtype=np.float64)
+
+
+def well_constrained(information: FloatArray, max_sd_m: float, max_sd_rad: float) -> bool:
+    """True when ``information`` pins the heading and at least one translation: its
+    pseudo-inverse's heading sd and the sd of its best translation within bounds (a
+    closure along a featureless duct constrains only across it and the heading)."""
+    eigval, eigvec = np.linalg.eigh(0.5 * (information + information.T))
+    keep = eigval > 1e-9 * max(float(eigval.max()), 1e-300)
+    if keep.sum() < 2:
+        return False
+    cov = (eigvec[:, keep] / eigval[keep]) @ eigvec[:, keep].T
+    translation = np.linalg.eigvalsh(cov[:2, :2])
+    constrained = translation[translation > 1e-12]
+    return bool(
+        constrained.size > 0
+        and math.sqrt(float(constrained.min())) <= max_sd_m
+        and math.sqrt(max(float(cov[2, 2]), 0.0)) <= max_sd_rad
+    )
 
 
 def scan_points(

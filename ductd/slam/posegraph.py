@@ -20,6 +20,7 @@ drift, whose initial error is large.)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -41,6 +42,14 @@ class Edge:
     measurement: FloatArray  # (3,) pose of j in the frame of i
     information: FloatArray  # (3, 3)
     kind: str = ODOMETRY
+
+
+class _EdgeArrays(NamedTuple):
+    i: npt.NDArray[np.intp]
+    j: npt.NDArray[np.intp]
+    measurement: FloatArray  # (m, 3)
+    information: FloatArray  # (m, 3, 3)
+    loop: npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +76,23 @@ class PoseGraph:
 
     def pose(self, node: int) -> FloatArray:
         return self._poses[node].copy()
+
+    def copy(self) -> PoseGraph:
+        """A graph with copies of the poses and the same (immutable) edges."""
+        return PoseGraph(self.loop_cauchy_scale, [p.copy() for p in self._poses], list(self.edges))
+
+    def set_poses(self, poses: npt.ArrayLike) -> None:
+        """Replace the poses of the first ``len(poses)`` nodes (n, 3)."""
+        rows = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        if rows.shape[0] > len(self._poses):
+            raise ValueError(f"{rows.shape[0]} poses for a graph of {len(self._poses)} nodes")
+        for k, row in enumerate(rows):
+            self._poses[k] = row.copy()
+
+    def remove_edges(self, edges: list[Edge]) -> None:
+        """Drop these edges (the same objects, e.g. pruned from a ``copy``)."""
+        gone = {id(e) for e in edges}
+        self.edges = [e for e in self.edges if id(e) not in gone]
 
     def add_node(self, pose: npt.ArrayLike) -> int:
         self._poses.append(np.asarray(pose, dtype=np.float64).reshape(3).copy())
@@ -99,15 +125,16 @@ class PoseGraph:
         if not self.edges or len(self._poses) < 2:
             return OptimiseResult(0, 0.0, 0.0)
         poses = self.poses
-        chi2_start = self._robust_chi2(poses)
+        static = self._static_arrays()
+        chi2_start = self._robust_chi2(poses, static)
         current = chi2_start
         damping = 1e-4
         iterations = 0
         for iterations in range(1, max_iterations + 1):  # noqa: B007
-            step = self._solve_step(poses, damping)
+            step = self._solve_step(poses, damping, static)
             candidate = poses + step
             candidate[:, 2] = wrap_angle(candidate[:, 2])
-            trial = self._robust_chi2(candidate)
+            trial = self._robust_chi2(candidate, static)
             if trial <= current:
                 poses, improvement, current = candidate, current - trial, trial
                 damping = max(damping / 10.0, 1e-9)
@@ -144,15 +171,21 @@ class PoseGraph:
 
     # -- internals ---------------------------------------------------------------------
 
+    def _static_arrays(self) -> _EdgeArrays:
+        """The edges as arrays (the part that does not depend on the poses)."""
+        return _EdgeArrays(
+            np.array([e.i for e in self.edges], dtype=np.intp),
+            np.array([e.j for e in self.edges], dtype=np.intp),
+            np.array([e.measurement for e in self.edges]).reshape(-1, 3),
+            np.array([e.information for e in self.edges]).reshape(-1, 3, 3),
+            np.array([e.kind == LOOP for e in self.edges], dtype=np.bool_),
+        )
+
     def _edge_arrays(
-        self, poses: FloatArray
+        self, poses: FloatArray, static: _EdgeArrays | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]]:
         """Errors (m, 3), information (m, 3, 3), Jacobians A, B (m, 3, 3), loop mask."""
-        ii = np.array([e.i for e in self.edges], dtype=np.intp)
-        jj = np.array([e.j for e in self.edges], dtype=np.intp)
-        z = np.array([e.measurement for e in self.edges])
-        info = np.array([e.information for e in self.edges])
-        loop = np.array([e.kind == LOOP for e in self.edges])
+        ii, jj, z, info, loop = static if static is not None else self._static_arrays()
         xi, xj = poses[ii], poses[jj]
         ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
         cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
@@ -188,8 +221,8 @@ class PoseGraph:
         weights[loop] = 1.0 / (1.0 + chi2[loop] / scale2)
         return weights
 
-    def _robust_chi2(self, poses: FloatArray) -> float:
-        errors, info, _, _, loop = self._edge_arrays(poses)
+    def _robust_chi2(self, poses: FloatArray, static: _EdgeArrays | None = None) -> float:
+        errors, info, _, _, loop = self._edge_arrays(poses, static)
         chi2 = _chi2_terms(errors, info)
         if self.loop_cauchy_scale is None:
             return float(chi2.sum())
@@ -197,11 +230,13 @@ class PoseGraph:
         robust = np.where(loop, scale2 * np.log1p(chi2 / scale2), chi2)
         return float(robust.sum())
 
-    def _solve_step(self, poses: FloatArray, damping: float) -> FloatArray:
-        errors, info, a, b, loop = self._edge_arrays(poses)
+    def _solve_step(
+        self, poses: FloatArray, damping: float, static: _EdgeArrays | None = None
+    ) -> FloatArray:
+        static = static if static is not None else self._static_arrays()
+        errors, info, a, b, loop = self._edge_arrays(poses, static)
         info = info * self._robust_weights(errors, info, loop)[:, None, None]
-        ii = np.array([e.i for e in self.edges], dtype=np.intp)
-        jj = np.array([e.j for e in self.edges], dtype=np.intp)
+        ii, jj = static.i, static.j
         at, bt = a.transpose(0, 2, 1), b.transpose(0, 2, 1)
         blocks = {
             "ii": at @ info @ a,

@@ -7,7 +7,10 @@ corrects the pose the daemon publishes.
 * ``predict``: the estimator's latest ``map`` pose and covariance (the scan's own stamp is
   at most one encoder period older; the matcher absorbs that).
 * ``correct``: ``estimator.on_scan_match`` (gated there, brought forward from the scan's
-  stamp by the odometry since), then the estimator's ``map`` pose and covariance.
+  stamp by the odometry since), then the estimator's ``map`` pose and covariance. A
+  translation the match leaves unconstrained (variance at least ``FREE_VARIANCE_M2``:
+  along a featureless duct) is handed over as *fixed*: the update does not move the pose
+  along it at all, so along the duct the wheels alone keep the count.
 * ``reset``: after a loop closure moved the map under the robot, ``PoseEkf.reset_pose``:
   the pose jumps, the jump goes into ``map -> odom``, the ``odom`` pose stays continuous.
 """
@@ -20,6 +23,16 @@ import numpy.typing as npt
 from ..fusion.estimator import PoseEstimate, PoseEstimator
 
 FloatArray = npt.NDArray[np.float64]
+
+#: A translation with at least this variance in a scan match is one it does not constrain.
+FREE_VARIANCE_M2 = 100.0
+
+
+def free_translations(covariance: FloatArray) -> FloatArray:
+    """Pure translations ``(3, m)`` (unit columns) along which ``covariance`` is free."""
+    eigval, eigvec = np.linalg.eigh(0.5 * (covariance[:2, :2] + covariance[:2, :2].T))
+    free = eigvec[:, eigval >= FREE_VARIANCE_M2]
+    return np.vstack([free, np.zeros((1, free.shape[1]))])
 
 
 def _pose_and_covariance(estimate: PoseEstimate) -> tuple[FloatArray, FloatArray]:
@@ -44,7 +57,8 @@ class EstimatorPrior:
         self, stamp_s: float, pose: FloatArray, covariance: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         before = self.estimator.ekf.accepted_pose_updates
-        poses = self.estimator.on_scan_match(stamp_s, pose, covariance)
+        fixed = free_translations(np.asarray(covariance, dtype=np.float64))
+        poses = self.estimator.on_scan_match(stamp_s, pose, covariance, fixed)
         self.corrections += 1
         self.accepted += int(self.estimator.ekf.accepted_pose_updates > before)
         return _pose_and_covariance(poses.map)

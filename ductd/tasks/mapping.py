@@ -1,18 +1,27 @@
 """The mapping task: laser scans through SLAM, the map out on the bus and into files.
 
-Each scan runs ``Slam.process`` inline (a few milliseconds) with an ``EstimatorPrior``
-over the fusion task's own ``PoseEstimator``, so every accepted scan match corrects the
-fused pose the daemon publishes. The whole map is kept up to date incrementally
-(``MapKeeper``: each keyframe inserted as it is made, a rebuild only after a loop
-closure), published on ``map`` every ``publish_period_s`` of daemon time and served on a
-queryable. With an output folder, snapshots are written atomically every
-``snapshot_period_s`` of daemon time and the final map, trajectory and ``poses.txt`` when
-the task ends (the daemon stopping cancels it).
+Each scan runs ``Slam.process`` inline with an ``EstimatorPrior`` over the fusion task's
+own ``PoseEstimator``, so every accepted scan match corrects the fused pose the daemon
+publishes. The scan path is bounded: the front end takes a few milliseconds, and the
+loop-closure work is done one step per scan (one candidate verified, one optimisation,
+part of a local grid's rebuild, see ``Slam``). The whole map is kept up to date
+incrementally (``MapKeeper``: each keyframe inserted as it is made, a rebuild spread
+over scans after a correction that moved it), published on ``map`` every
+``publish_period_s`` of daemon time and served on a queryable. With an output folder,
+snapshots are written every ``snapshot_period_s`` of daemon time by a worker thread from
+a copy of the map (atomic files: a crash leaves the previous complete snapshot), and the
+final map, trajectory and ``poses.txt`` when the task ends (the daemon stopping cancels
+it). The time each scan takes is counted: ``slam_scan_max_us``, ``slam_scan_p95_us``
+(over the last ``TIMING_WINDOW`` scans) and ``slam_scans_over_25ms``.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
+import math
+import time
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +47,10 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Scans are not mapped while the fused pose is farther than this from the start.
 MAX_EXTENT_M = 5_000.0
+#: Scans whose processing times make up ``slam_scan_p95_us``.
+TIMING_WINDOW = 1000
+#: A scan taking longer than this is counted in ``slam_scans_over_25ms``.
+SLOW_SCAN_S = 0.025
 
 
 @dataclass(frozen=True)
@@ -58,27 +71,58 @@ def laser_mounting(spec: LaserSpec) -> FloatArray:
 
 
 class MapKeeper:
-    """The full map of a ``Slam``, kept current without rebuilding it for every request."""
+    """The full map of a ``Slam``, kept current without rebuilding it for every request.
 
-    def __init__(self, slam: Slam) -> None:
+    Keyframes are inserted as they are made. A loop-closure correction that moves the
+    keyframes by less than ``rebuild_shift_m`` (default half a cell) leaves the map as it
+    is; a larger one starts a rebuild at the corrected poses, ``keyframes_per_scan``
+    keyframes per scan (so no scan waits for the whole map), while the previous map stays
+    in service; a further large correction restarts it.
+    """
+
+    def __init__(
+        self, slam: Slam, *, keyframes_per_scan: int = 8, rebuild_shift_m: float | None = None
+    ) -> None:
         self.slam = slam
         self.grid = OccupancyGrid(slam.config.grid)
+        self.keyframes_per_scan = keyframes_per_scan
+        self.rebuild_shift_m = (
+            0.5 * slam.config.grid.resolution_m if rebuild_shift_m is None else rebuild_shift_m
+        )
         self._inserted = 0  # keyframes in ``grid``
-        self.rebuilds = 0
+        self._next: OccupancyGrid | None = None  # the rebuild in progress
+        self._next_inserted = 0
+        self.rebuilds = 0  # completed
+
+    @property
+    def rebuilding(self) -> bool:
+        return self._next is not None
 
     def update(self, outcome: ScanOutcome) -> None:
-        if outcome.loop_closed:  # every keyframe may have moved
-            self.grid = self.slam.build_map()
-            self._inserted = len(self.slam.keyframes)
-            self.rebuilds += 1
-            return
+        count = len(self.slam.keyframes)
+        self._insert(self.grid, self._inserted, count)
+        self._inserted = count
+        if outcome.loop_closed and outcome.map_shift_m >= self.rebuild_shift_m:
+            # from the next scan on: this one carried the correction's own work
+            self._next = OccupancyGrid(self.slam.config.grid)
+            self._next_inserted = 0
+        elif self._next is not None:
+            end = min(self._next_inserted + self.keyframes_per_scan, count)
+            self._insert(self._next, self._next_inserted, end)
+            self._next_inserted = end
+            if end == count:
+                self.grid, self._next = self._next, None
+                self.rebuilds += 1
+
+    def _insert(self, grid: OccupancyGrid, first: int, end: int) -> None:
+        """Keyframes ``first .. end`` into ``grid`` at their current poses."""
         poses = self.slam.graph.poses
-        for kf in self.slam.keyframes[self._inserted :]:
+        weight = self.slam.config.map_keyframe_weight
+        for kf in self.slam.keyframes[first:end]:
             pose = poses[kf.node]
             origin = compose(pose, kf.laser_pose)[:2]
             ends = transform_points(pose, kf.points_xy.astype(np.float64))
-            self.grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool))
-        self._inserted = len(self.slam.keyframes)
+            grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool), weight)
 
     def message(self, stamp_s: float) -> topics.OccupancyMap:
         window = self.grid.full_window()
@@ -125,6 +169,9 @@ class MappingTask:
             if map_dir is not None
             else None
         )
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-snapshot")
+        self._snapshot: Future[bool] | None = None
+        self.scan_seconds: collections.deque[float] = collections.deque(maxlen=TIMING_WINDOW)
         if bus is not None:
             bus.queryable(topics.MAP, lambda: self.latest)
 
@@ -133,17 +180,24 @@ class MappingTask:
             async for scan in self.scans:
                 self.on_scan(scan)
         finally:
+            self.wait_for_snapshot()
+            self._writer.shutdown(wait=True)
             if self.map_dir is not None:
                 self.write_final()
 
     def on_scan(self, scan: LaserScan) -> None:
+        start = time.perf_counter()
+        if self._process(scan):
+            self._timed(time.perf_counter() - start)
+
+    def _process(self, scan: LaserScan) -> bool:
         ranges = np.asarray(scan.ranges_m, dtype=np.float64)
         predicted, _ = self.prior.predict(scan.stamp_s)
         if not np.all(np.isfinite(predicted)) or np.hypot(*predicted[:2]) > MAX_EXTENT_M:
             # faulty encoders can throw the estimate far away: mapping there would
             # allocate a grid the size of the error
             self.state.counters["slam_wild_pose"] += 1
-            return
+            return False
         try:
             outcome = self.slam.process(scan.stamp_s, ranges, scan_angles(scan), self.laser_pose)
         # a bad scan (or a wild pose from faulty encoders) must not stop the daemon
@@ -151,21 +205,65 @@ class MappingTask:
             self.state.counters["slam_errors"] += 1
             if self.events is not None:
                 self.events.emit("warning", "mapping", f"scan skipped: {exc}")
-            return
+            return False
         self.state.counters["slam_scans"] += 1
         self.state.counters["slam_matched"] += int(outcome.matched)
         self.state.counters["slam_loops"] += int(outcome.loop_closed)
-        if outcome.loop_closed and self.events is not None:
-            self.events.emit("info", "mapping", "loop closed: map rebuilt")
+        rebuilding = self.keeper.rebuilding
         self.keeper.update(outcome)
+        if self.keeper.rebuilding and not rebuilding and self.events is not None:
+            self.events.emit(
+                "info", "mapping", f"loop closed: map moved {outcome.map_shift_m:.2f} m, rebuilding"
+            )
         stamp = scan.stamp_s
         last = self._last_publish_s
         if last is None or stamp - last >= self.settings.publish_period_s:
             self.latest = self.keeper.message(stamp)
             self.map_pub.put(self.latest)
             self._last_publish_s = stamp
-        if self._snapshots is not None and self._snapshots.due(stamp):
-            self._snapshots.maybe_write(stamp, self.keeper.grid, self.trajectory_xy())
+        self._maybe_snapshot(stamp)
+        return True
+
+    def _timed(self, seconds: float) -> None:
+        self.scan_seconds.append(seconds)
+        counters = self.state.counters
+        micros = math.ceil(seconds * 1e6)
+        counters["slam_scan_max_us"] = max(counters["slam_scan_max_us"], micros)
+        counters["slam_scans_over_25ms"] += int(seconds > SLOW_SCAN_S)
+        if len(self.scan_seconds) % 100 == 0 or counters["slam_scans"] % 100 == 0:
+            p95 = float(np.percentile(np.fromiter(self.scan_seconds, float), 95))
+            counters["slam_scan_p95_us"] = math.ceil(p95 * 1e6)
+
+    def _maybe_snapshot(self, stamp_s: float) -> None:
+        """Hand a copy of the map to the writer thread when a snapshot is due (and the
+        previous one is written)."""
+        writer = self._snapshots
+        if writer is None or not writer.due(stamp_s):
+            return
+        if self._snapshot is not None:
+            if not self._snapshot.done():
+                return
+            self._snapshot_finished(self._snapshot)
+        grid, trajectory = self.keeper.grid.copy(), self.trajectory_xy().copy()
+        self._snapshot = self._writer.submit(writer.maybe_write, stamp_s, grid, trajectory)
+
+    def _snapshot_finished(self, future: Future[bool]) -> None:
+        self._snapshot = None
+        error = future.exception()
+        if error is None:
+            self.state.counters["slam_snapshots"] += 1
+            return
+        self.state.counters["slam_snapshot_errors"] += 1
+        log.warning("mapping: snapshot failed: %s", error)
+        if self.events is not None:
+            self.events.emit("warning", "mapping", f"snapshot failed: {error}")
+
+    def wait_for_snapshot(self) -> None:
+        """Block until the snapshot being written (if any) is on disk."""
+        if self._snapshot is not None:
+            future = self._snapshot
+            wait([future])
+            self._snapshot_finished(future)
 
     def trajectory_xy(self) -> FloatArray:
         return self.slam.trajectory()[1][:, :2]

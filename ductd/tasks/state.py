@@ -26,6 +26,7 @@ class DaemonState:
     motors: MotorState | None = None
     counters: collections.Counter[str] = field(default_factory=collections.Counter)
     outcome: str | None = None  # why the daemon is ending, once it is
+    alarm: str | None = None  # the alarm the buzzer and LEDs sound (stuck, faulted, ...)
 
 
 class EventLog:

@@ -10,6 +10,7 @@ from drivers.base import Clock
 from ..bus.messages import ClockTick, DaemonStatus
 from ..bus.session import Bus, Publisher
 from ..bus.topics import CLOCK, STATUS
+from ..profile import ProfileWindow, TaskProfiler, status_rows
 from .state import DaemonState
 
 
@@ -37,6 +38,7 @@ class StatusTask:
         period_s: float,
         time_scale: float,
         fast_forward: bool,
+        profiler: TaskProfiler | None = None,
     ) -> None:
         self.bus = bus
         self.clock = clock
@@ -46,6 +48,8 @@ class StatusTask:
         self.period_s = period_s
         self.time_scale = time_scale
         self.fast_forward = fast_forward
+        self.profiler = profiler
+        self._cpu_window = ProfileWindow(span_s=5.0)  # ``cpu`` covers the last ~5 wall s
         self.current: DaemonStatus | None = None
         self._start_s = clock.now()
         self._status_pub = bus.publisher(STATUS)
@@ -57,6 +61,9 @@ class StatusTask:
         motors = self.state.motors
         counters = dict(self.state.counters)
         counters.update({f"rejected_{k}": v for k, v in self.bus.rejected.items()})
+        cpu = None
+        if self.profiler is not None:
+            cpu = status_rows(self._cpu_window.update(self.profiler.snapshot()))
         return DaemonStatus(
             stamp_s=now,
             robot_id=self.bus.robot_id,
@@ -72,6 +79,7 @@ class StatusTask:
             rates_hz=rates,
             counters=counters,
             time_scale=0.0 if self.fast_forward else self.time_scale,
+            cpu=cpu,
         )
 
     async def run(self) -> None:

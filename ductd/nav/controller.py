@@ -1,0 +1,546 @@
+"""Differential-drive path following: regulated pure pursuit that turns in place.
+
+Each ``PathFollower.compute`` call (one control cycle) does, on the current path:
+
+1. Progress: the nearest path point is searched from the last one forward (at most
+   ``path_search_ahead_m``), so a path that loops back near itself is not short-cut.
+2. Goal: within ``xy_goal_tolerance_m`` of the last point the robot stops, then turns in
+   place to the goal heading if one was given.
+3. Target: the point ``lookahead`` further along the path (speed x ``lookahead_time_s``,
+   within ``lookahead_min_m .. lookahead_max_m``), but never past the next *sharp* vertex
+   (turning more than ``sharp_corner_rad``) until the robot is within
+   ``corner_reached_m`` of it: at a duct bend or a junction the robot drives to the corner
+   and turns there instead of cutting it.
+4. Mode, from the heading error to the target:
+   - small: drive forward on the pure-pursuit arc ``curvature = 2 y / d^2``;
+   - above ``rotate_heading_rad``: turn in place (until below ``rotate_done_rad``) when the
+     footprint can turn there, i.e. its swept circle is clear of the local costmap or every
+     footprint between the current and the wanted heading is;
+   - otherwise, if the target is behind: back along the path on the same arc formula
+     (in a 0.25 m duct the 0.136 m swept circle does not fit: the robot must reverse);
+   - else a slow forward arc.
+5. Speed: peak ``max_speed_m_s``, reduced on tight arcs (turn-rate limit), with the heading
+   error, near obstacles (body clearance below ``slow_clearance_m``) and near the goal.
+6. Safety: the commanded arc is rolled out for ``collision_horizon_s`` and the footprint's
+   perimeter looked up in the local costmap's clearance at each step; if it would come
+   within ``collision_margin_m`` of an obstacle the speed is halved, then quartered, then
+   the robot stops ("blocked": the navigator replans).
+7. Limits: the output is ramped from the previous one by the acceleration limits.
+
+Everything is a few small numpy operations on at most a few hundred points: well under a
+millisecond per cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .config import NavConfig
+from .costmap import Costmap
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Step of the rolled-out trajectory checked for collisions.
+ROLLOUT_STEP_S = 0.1
+#: Footprint perimeter sample spacing.
+PERIMETER_STEP_M = 0.02
+#: Slowest in-place turn (below it static friction would win).
+MIN_TURN_RATE_RAD_S = 0.25
+#: Tightest arc (1/m) when backing up, and the shortest lookahead then.
+REVERSE_MAX_CURVATURE = 2.0
+REVERSE_LOOKAHEAD_M = 0.2
+#: After a turn had to be unwound, no new turn starts within this distance of that spot.
+NO_TURN_RADIUS_M = 0.04
+#: A turn under way is checked this far ahead (a new one all the way).
+TURN_CONTINUE_RAD = 0.3
+#: Heading step at which in-place turns are checked footprint by footprint.
+TURN_CHECK_STEP_RAD = 0.1
+
+MODES = ("idle", "follow", "reverse", "rotate", "unwind", "align", "arrived", "blocked")
+
+
+def wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One control cycle's output."""
+
+    v_m_s: float
+    w_rad_s: float
+    mode: str  # one of MODES
+    reason: str = ""
+    needs_turn: bool = False  # blocked because a turn the path needs does not fit here
+
+    @property
+    def turning_in_place(self) -> bool:
+        return self.mode in ("rotate", "unwind", "align")
+
+
+def footprint_perimeter(config: NavConfig, step_m: float = PERIMETER_STEP_M) -> FloatArray:
+    """Points (n, 2) around the footprint rectangle in base_link."""
+    front, rear, half = (
+        config.footprint_front_m,
+        config.footprint_rear_m,
+        config.footprint_half_width_m,
+    )
+    nx = max(2, math.ceil((front + rear) / step_m) + 1)
+    ny = max(2, math.ceil(2 * half / step_m) + 1)
+    xs = np.linspace(-rear, front, nx)
+    ys = np.linspace(-half, half, ny)
+    edges = [
+        np.column_stack([xs, np.full(nx, half)]),
+        np.column_stack([xs, np.full(nx, -half)]),
+        np.column_stack([np.full(ny, front), ys]),
+        np.column_stack([np.full(ny, -rear), ys]),
+    ]
+    return np.unique(np.vstack(edges), axis=0)
+
+
+def footprint_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray) -> FloatArray:
+    """Smallest perimeter clearance of the footprint at each pose (rows x, y, yaw)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    px, py = perimeter[:, 0], perimeter[:, 1]
+    wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
+    wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
+    d = local.clearance_at(np.column_stack([wx.ravel(), wy.ravel()]))
+    return np.asarray(d.reshape(len(poses), len(px)).min(axis=1), dtype=np.float64)
+
+
+def rollout(
+    pose: tuple[float, float, float], v: float, w: float, times_s: npt.ArrayLike
+) -> FloatArray:
+    """Poses (n, 3) reached under constant (v, w) from ``pose`` after ``times_s``."""
+    x, y, yaw = pose
+    t = np.asarray(times_s, dtype=np.float64)
+    th = yaw + w * t
+    if abs(w) < 1e-6:
+        return np.column_stack([x + v * t * math.cos(yaw), y + v * t * math.sin(yaw), th])
+    r = v / w
+    return np.column_stack(
+        [x + r * (np.sin(th) - math.sin(yaw)), y - r * (np.cos(th) - math.cos(yaw)), th]
+    )
+
+
+def can_turn_in_place(
+    local: Costmap | None,
+    pose: tuple[float, float, float],
+    config: NavConfig,
+    to_yaw_rad: float | None = None,
+    perimeter: FloatArray | None = None,
+    centre_clearance_m: float | None = None,
+    margin_m: float | None = None,
+) -> bool:
+    """Whether the footprint can turn about base_link here: its swept circle is clear of
+    the local costmap by ``rotate_margin_m``, or (when a wanted heading is given) every
+    footprint from the current heading to it keeps ``margin_m`` (default
+    ``collision_margin_m + rotate_margin_m``: wheel slip moves the centre during a turn).
+    No local costmap means nothing is known: not allowed."""
+    if local is None:
+        return False
+    if centre_clearance_m is None:
+        centre_clearance_m = float(local.clearance_exact(np.array(pose[:2]))[0])
+    if centre_clearance_m >= config.circumscribed_radius_m + config.rotate_margin_m:
+        return True
+    if to_yaw_rad is None:
+        return False
+    turn = wrap(to_yaw_rad - pose[2])
+    steps = max(2, math.ceil(abs(turn) / TURN_CHECK_STEP_RAD) + 1)
+    yaws = pose[2] + np.linspace(0.0, turn, steps)
+    poses = np.column_stack([np.full(steps, pose[0]), np.full(steps, pose[1]), yaws])
+    per = footprint_perimeter(config) if perimeter is None else perimeter
+    if margin_m is None:
+        margin_m = config.collision_margin_m + config.rotate_margin_m
+    return bool(footprint_clearance(local, poses, per).min() >= margin_m)
+
+
+class PathFollower:
+    """Regulated pure pursuit with in-place turns and reversing (see the module doc)."""
+
+    def __init__(self, config: NavConfig) -> None:
+        self.config = config
+        self.perimeter = footprint_perimeter(config)
+        self._rollout_times = (
+            np.arange(1, math.ceil(config.collision_horizon_s / ROLLOUT_STEP_S) + 1)
+            * ROLLOUT_STEP_S
+        )
+        self.path = np.zeros((0, 2))
+        self._arc = np.zeros(0)
+        self._corner = np.zeros(0, dtype=bool)
+        self.goal_yaw: float | None = None
+        self.goal_xy: tuple[float, float] | None = None
+        self._turn_origin = 0.0
+        self._no_turn_xy = (math.inf, math.inf)
+        self.index = 0
+        self.mode = "idle"
+        self._last = (0.0, 0.0)
+
+    # -- the path ---------------------------------------------------------------------
+
+    def set_path(
+        self,
+        path_xy: npt.ArrayLike,
+        goal_yaw: float | None = None,
+        goal_xy: tuple[float, float] | None = None,
+    ) -> None:
+        """Follow this path (map frame, (n, 2)); progress restarts at its nearest point
+        when the next ``compute`` runs. Arrival is judged against ``goal_xy`` (default
+        the path's last point), which the path may end near rather than on."""
+        path = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+        if goal_xy is not None:
+            self.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
+        elif len(path):
+            self.goal_xy = (float(path[-1, 0]), float(path[-1, 1]))
+        self.path = path
+        self._arc = (
+            np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+            if len(path)
+            else np.zeros(0)
+        )
+        self._corner = sharp_corners(path, self.config.sharp_corner_rad)
+        self.goal_yaw = goal_yaw
+        self.index = -1  # searched over the whole path next time
+        if self.mode in ("arrived", "idle"):
+            self.mode = "follow"
+
+    def update_points(self, path_xy: FloatArray) -> None:
+        """Replace the points of the same path (after centring); progress is kept."""
+        if len(path_xy) != len(self.path):
+            self.set_path(path_xy, self.goal_yaw, self.goal_xy)
+            return
+        self.path = np.asarray(path_xy, dtype=np.float64)
+        self._arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(self.path, axis=0).T))])
+        self._corner = sharp_corners(self.path, self.config.sharp_corner_rad)
+
+    def clear(self) -> None:
+        self.path = np.zeros((0, 2))
+        self._arc = np.zeros(0)
+        self._corner = np.zeros(0, dtype=bool)
+        self.index = 0
+        self.mode = "idle"
+
+    def reset_motion(self, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Forget the previous command (the ramps start from ``velocity``)."""
+        self._last = (float(velocity[0]), float(velocity[1]))
+
+    @property
+    def length_m(self) -> float:
+        return float(self._arc[-1]) if len(self._arc) else 0.0
+
+    def next_corner(self) -> int | None:
+        """Index of the next sharp vertex after the progress point, if any."""
+        ahead = np.flatnonzero(self._corner[max(self.index, 0) + 1 :])
+        return int(ahead[0]) + max(self.index, 0) + 1 if len(ahead) else None
+
+    def remaining_m(self, pose: tuple[float, float, float]) -> float:
+        """Distance left along the path from the robot's progress point."""
+        if not len(self.path):
+            return 0.0
+        i = max(self.index, 0)
+        return float(
+            self._arc[-1]
+            - self._arc[i]
+            + math.hypot(self.path[i, 0] - pose[0], self.path[i, 1] - pose[1])
+        )
+
+    def cross_track_m(self, pose: tuple[float, float, float]) -> float:
+        if not len(self.path):
+            return 0.0
+        i = max(self.index, 0)
+        return math.hypot(self.path[i, 0] - pose[0], self.path[i, 1] - pose[1])
+
+    # -- one cycle --------------------------------------------------------------------
+
+    def compute(
+        self,
+        pose: tuple[float, float, float],
+        velocity: tuple[float, float],
+        dt_s: float,
+        local: Costmap | None,
+        reverse_allowed: bool = True,
+    ) -> Command:
+        """The command for this cycle (see the module docstring). ``reverse_allowed``
+        False forbids backing up (the arm senses holes only ahead: the navigator allows it
+        only over floor already driven)."""
+        cfg = self.config
+        if not len(self.path):
+            return self._out(0.0, 0.0, "idle", dt_s)
+        self._update_index(pose)
+        goal = self.path[-1] if self.goal_xy is None else self.goal_xy
+        to_goal = math.hypot(goal[0] - pose[0], goal[1] - pose[1])
+        remaining = self.remaining_m(pose)
+        if self.mode in ("arrived", "align") or (
+            to_goal <= cfg.xy_goal_tolerance_m and remaining <= cfg.xy_goal_tolerance_m + 0.1
+        ):
+            return self._finish(pose, dt_s, local)
+        speed_for_look = abs(velocity[0])
+        if self.mode == "reverse":
+            speed_for_look = max(speed_for_look, REVERSE_LOOKAHEAD_M / self.config.lookahead_time_s)
+        target = self._target(pose, speed_for_look)
+        dx, dy = target[0] - pose[0], target[1] - pose[1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        tx, ty = c * dx + s * dy, -s * dx + c * dy
+        dist = math.hypot(tx, ty)
+        heading_error = math.atan2(ty, tx) if dist > 1e-6 else 0.0
+        want_turn = abs(heading_error) > cfg.rotate_heading_rad or (
+            self.mode == "rotate" and abs(heading_error) > cfg.rotate_done_rad
+        )
+        if local is None:
+            return self._out(0.0, 0.0, "blocked", dt_s, "no local costmap: not moving blind")
+        if want_turn or self.mode == "unwind":
+            centre = float(local.clearance_exact(np.array(pose[:2]))[0])
+            if self.mode == "rotate":
+                # a turn under way needs the plain margin for its next step only
+                step = math.copysign(min(abs(heading_error), TURN_CONTINUE_RAD), heading_error)
+                if can_turn_in_place(
+                    local, pose, cfg, pose[2] + step, self.perimeter, centre, cfg.collision_margin_m
+                ):
+                    return self._turn(heading_error, "rotate", dt_s, self._turn_limit(step, centre))
+                self.mode = "unwind"  # blocked half-way: back the way it came (swept just now)
+            if self.mode == "unwind":
+                back = wrap(self._turn_origin - pose[2])
+                if abs(back) > cfg.rotate_done_rad:
+                    step = math.copysign(min(abs(back), TURN_CONTINUE_RAD), back)
+                    if can_turn_in_place(
+                        local,
+                        pose,
+                        cfg,
+                        pose[2] + step,
+                        self.perimeter,
+                        centre,
+                        cfg.collision_margin_m,
+                    ):
+                        return self._turn(back, "unwind", dt_s, self._turn_limit(step, centre))
+                    return self._stop(dt_s, "wedged: cannot turn on either way", True)
+                self._no_turn_xy = (pose[0], pose[1])  # this turn does not fit here
+                self.mode = "blocked"
+            near_failed = math.hypot(pose[0] - self._no_turn_xy[0], pose[1] - self._no_turn_xy[1])
+            if (
+                want_turn
+                and near_failed > NO_TURN_RADIUS_M
+                and can_turn_in_place(
+                    local, pose, cfg, pose[2] + heading_error, self.perimeter, centre
+                )
+            ):
+                self._turn_origin = pose[2]
+                step = heading_error
+                return self._turn(heading_error, "rotate", dt_s, self._turn_limit(step, centre))
+            if want_turn and abs(heading_error) > math.pi / 2:
+                if not reverse_allowed:
+                    return self._stop(
+                        dt_s,
+                        "the path is behind, the robot cannot turn here, and the floor behind "
+                        "was never driven over",
+                        needs_turn=True,
+                    )
+                return self._arc_motion(
+                    pose, -cfg.reverse_speed_m_s, tx, ty, dist, remaining, local, dt_s, "reverse"
+                )
+        if self.mode == "reverse" and abs(heading_error) > math.pi / 2 - 0.2 and reverse_allowed:
+            return self._arc_motion(
+                pose, -cfg.reverse_speed_m_s, tx, ty, dist, remaining, local, dt_s, "reverse"
+            )
+        here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])
+        speed = self._forward_speed(heading_error, remaining, here)
+        command = self._arc_motion(
+            pose, speed, tx, ty, dist, remaining, local, dt_s, "follow", here
+        )
+        if command.mode == "blocked" and abs(heading_error) > cfg.rotate_done_rad:
+            # the arc does not fit (skewed in a narrow duct): straighten up on the spot
+            centre = float(local.clearance_exact(np.array(pose[:2]))[0])
+            small = cfg.collision_margin_m  # a small turn: little slip drift to allow for
+            if can_turn_in_place(
+                local, pose, cfg, pose[2] + heading_error, self.perimeter, centre, small
+            ):
+                self._turn_origin = pose[2]
+                limit = self._turn_limit(heading_error, centre)
+                return self._turn(heading_error, "rotate", dt_s, limit)
+        return command
+
+    # -- pieces -----------------------------------------------------------------------
+
+    def _update_index(self, pose: tuple[float, float, float]) -> None:
+        path = self.path
+        if self.index < 0:
+            d = np.hypot(path[:, 0] - pose[0], path[:, 1] - pose[1])
+            self.index = int(np.argmin(d))
+            return
+        stop = int(
+            np.searchsorted(
+                self._arc, self._arc[self.index] + self.config.path_search_ahead_m, side="right"
+            )
+        )
+        window = path[self.index : max(stop, self.index + 1)]
+        d = np.hypot(window[:, 0] - pose[0], window[:, 1] - pose[1])
+        self.index += int(np.argmin(d))
+
+    def _target(self, pose: tuple[float, float, float], speed: float) -> FloatArray:
+        cfg = self.config
+        look = min(max(speed * cfg.lookahead_time_s, cfg.lookahead_min_m), cfg.lookahead_max_m)
+        i = self.index
+        end = int(np.searchsorted(self._arc, self._arc[i] + look, side="left"))
+        end = min(end, len(self.path) - 1)
+        corners = np.flatnonzero(self._corner[i + 1 : end + 1]) + i + 1
+        for k in corners:
+            if (
+                math.hypot(self.path[k, 0] - pose[0], self.path[k, 1] - pose[1])
+                > cfg.corner_reached_m
+            ):
+                return self.path[k]
+        if end <= i:
+            return self.path[min(i + 1, len(self.path) - 1)]
+        # interpolate on the segment that crosses the lookahead distance
+        s_target = self._arc[i] + look
+        if s_target >= self._arc[-1]:
+            return self.path[-1]
+        a, b = self.path[end - 1], self.path[end]
+        seg = self._arc[end] - self._arc[end - 1]
+        t = 0.0 if seg <= 0 else (s_target - self._arc[end - 1]) / seg
+        return a + (b - a) * min(max(t, 0.0), 1.0)
+
+    def _forward_speed(
+        self, heading_error: float, remaining: float, body_clearance: float
+    ) -> float:
+        cfg = self.config
+        v = cfg.max_speed_m_s
+        v *= max(0.2, 1.0 - abs(heading_error) / cfg.rotate_heading_rad * 0.8)
+        if cfg.slow_clearance_m > 0.0:
+            span = cfg.max_speed_m_s - cfg.min_speed_m_s
+            v = min(v, cfg.min_speed_m_s + span * max(body_clearance, 0.0) / cfg.slow_clearance_m)
+        if remaining < cfg.approach_distance_m:
+            v = min(
+                v, max(cfg.min_speed_m_s, cfg.max_speed_m_s * remaining / cfg.approach_distance_m)
+            )
+        return max(min(v, cfg.max_speed_m_s), cfg.min_speed_m_s)
+
+    def _arc_motion(
+        self,
+        pose: tuple[float, float, float],
+        speed: float,
+        tx: float,
+        ty: float,
+        dist: float,
+        remaining: float,
+        local: Costmap,
+        dt_s: float,
+        mode: str,
+        here: float | None = None,
+    ) -> Command:
+        cfg = self.config
+        curvature = 2.0 * ty / (dist * dist) if dist > 1e-6 else 0.0
+        if mode == "reverse":  # backing up swings the front out: gentle arcs only
+            curvature = min(max(curvature, -REVERSE_MAX_CURVATURE), REVERSE_MAX_CURVATURE)
+        v = speed
+        if mode == "reverse" and remaining < cfg.approach_distance_m:
+            slow = cfg.reverse_speed_m_s * remaining / cfg.approach_distance_m
+            v = -max(cfg.min_speed_m_s, min(abs(v), slow))
+        w = v * curvature
+        if abs(w) > cfg.max_turn_rate_rad_s:
+            w = math.copysign(cfg.max_turn_rate_rad_s, w)
+            v = w / curvature
+        if here is None:
+            here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])
+        # the arc at full, half and quarter speed, rolled out together
+        scales = np.array([1.0, 0.5, 0.25])
+        n = len(self._rollout_times)
+        poses = np.vstack([rollout(pose, v * k, w * k, self._rollout_times) for k in scales])
+        ahead = (
+            footprint_clearance(local, poses, self.perimeter).reshape(len(scales), n).min(axis=1)
+        )
+        for k, clearance in zip(scales, ahead, strict=True):
+            if clearance >= cfg.collision_margin_m:
+                self.mode = mode
+                return self._out(v * k, w * k, mode, dt_s)
+        return self._stop(
+            dt_s, f"obstacle ahead: body clearance would fall below {cfg.collision_margin_m:.3f} m"
+        )
+
+    def _stop(self, dt_s: float, reason: str, needs_turn: bool = False) -> Command:
+        self.mode = "blocked"
+        out = self._out(0.0, 0.0, "blocked", dt_s, reason)
+        return Command(out.v_m_s, out.w_rad_s, out.mode, out.reason, needs_turn)
+
+    def _turn_limit(self, step: float, centre_clearance: float) -> float:
+        """Turn rate allowed: full when the swept circle is clear, else slow enough to stop
+        (at the turn acceleration limit, with some latency) within half the checked step."""
+        cfg = self.config
+        if centre_clearance >= cfg.circumscribed_radius_m + cfg.rotate_margin_m:
+            return cfg.max_turn_rate_rad_s
+        room = abs(step) / 2.0
+        stop_rate = math.sqrt(2.0 * cfg.max_turn_accel_rad_s2 * room) * 0.7
+        return max(MIN_TURN_RATE_RAD_S, min(cfg.max_turn_rate_rad_s, stop_rate))
+
+    def _turn(
+        self, heading_error: float, mode: str, dt_s: float, limit: float | None = None
+    ) -> Command:
+        cfg = self.config
+        top = cfg.max_turn_rate_rad_s if limit is None else min(limit, cfg.max_turn_rate_rad_s)
+        w = cfg.rotate_gain_per_s * heading_error
+        w = math.copysign(min(max(abs(w), MIN_TURN_RATE_RAD_S), top), heading_error)
+        # do not overshoot: stop turning when the remaining angle is smaller than a step
+        if abs(heading_error) < abs(w) * dt_s:
+            w = heading_error / max(dt_s, 1e-3)
+        self.mode = mode
+        return self._out(0.0, w, mode, dt_s)
+
+    def _finish(
+        self, pose: tuple[float, float, float], dt_s: float, local: Costmap | None
+    ) -> Command:
+        cfg = self.config
+        if self.goal_yaw is None:
+            self.mode = "arrived"
+            return self._out(0.0, 0.0, "arrived", dt_s)
+        error = wrap(self.goal_yaw - pose[2])
+        if abs(error) <= cfg.yaw_goal_tolerance_rad and (
+            self.mode != "align"
+            or abs(error) <= cfg.yaw_goal_tolerance_rad / 2
+            or abs(self._last[1]) < 0.05
+        ):
+            self.mode = "arrived"
+            return self._out(0.0, 0.0, "arrived", dt_s)
+        if not can_turn_in_place(local, pose, cfg, self.goal_yaw, self.perimeter):
+            self.mode = "blocked"
+            return self._out(
+                0.0, 0.0, "blocked", dt_s, "cannot turn in place to the goal heading here"
+            )
+        return self._turn(error, "align", dt_s)
+
+    def _out(self, v: float, w: float, mode: str, dt_s: float, reason: str = "") -> Command:
+        cfg = self.config
+        lv, lw = self._last
+        dv = cfg.max_accel_m_s2 * max(dt_s, 0.0)
+        dw = cfg.max_turn_accel_rad_s2 * max(dt_s, 0.0)
+        v = min(max(v, lv - dv), lv + dv)
+        w = min(max(w, lw - dw), lw + dw)
+        v = min(max(v, -cfg.max_speed_m_s), cfg.max_speed_m_s)
+        w = min(max(w, -cfg.max_turn_rate_rad_s), cfg.max_turn_rate_rad_s)
+        self._last = (v, w)
+        return Command(v, w, mode, reason)
+
+
+def sharp_corners(path_xy: FloatArray, sharp_rad: float, span: int = 2) -> npt.NDArray[np.bool_]:
+    """Path points where the path turns more than ``sharp_rad`` over +-``span`` points;
+    each run of such points is reduced to its sharpest point."""
+    n = len(path_xy)
+    out = np.zeros(n, dtype=bool)
+    if n < 2 * span + 1:
+        return out
+    before = path_xy[span:-span] - path_xy[: -2 * span]
+    after = path_xy[2 * span :] - path_xy[span:-span]
+    h0 = np.arctan2(before[:, 1], before[:, 0])
+    h1 = np.arctan2(after[:, 1], after[:, 0])
+    turn = np.abs((h1 - h0 + np.pi) % (2 * np.pi) - np.pi)
+    sharp = turn > sharp_rad
+    if not sharp.any():
+        return out
+    # runs of consecutive sharp points -> their sharpest member
+    idx = np.flatnonzero(sharp)
+    breaks = np.flatnonzero(np.diff(idx) > 1) + 1
+    for run in np.split(idx, breaks):
+        out[span + run[int(np.argmax(turn[run]))]] = True
+    return out
