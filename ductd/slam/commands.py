@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..record.mcapio import RecordingError
 from .bench import bench_slam
 from .logs import LogFormatError
 from .replay import replay_log
@@ -17,8 +18,17 @@ from .replay import replay_log
 
 def add_replay_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``ductd replay LOG --out DIR``."""
-    replay = subparsers.add_parser("replay", help="run SLAM over a CARMEN or Mines log")
-    replay.add_argument("log", type=Path, help="log file (CARMEN .clf/.log or Mines .dat)")
+    replay = subparsers.add_parser(
+        "replay", help="run SLAM over a CARMEN or Mines log, or a run's MCAP recording"
+    )
+    replay.add_argument(
+        "log",
+        type=Path,
+        help="log file (CARMEN .clf/.log, Mines .dat), or a recording (.mcap or its folder)",
+    )
+    replay.add_argument(
+        "--explorer", default="mapedge", help="recordings: the explorer asked again"
+    )
     replay.add_argument("--out", type=Path, required=True, help="output folder")
     replay.add_argument("--resolution", type=float, default=0.05, help="cell size, m")
     replay.add_argument("--max-scans", type=int, help="stop after this many scans")
@@ -50,9 +60,23 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
     add_bench_parser(bench.add_subparsers(dest="bench_command", required=True))
 
 
+def _is_recording(path: Path) -> bool:
+    """An ``.mcap`` file, or a folder holding them (a run's ``recording/``)."""
+    return path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap")))
+
+
 def run(args: argparse.Namespace) -> int:
     progress = None if getattr(args, "quiet", False) else print
     try:
+        if args.slam_command == "replay" and _is_recording(args.log):
+            from ..record.replay import replay_recording
+
+            replayed = replay_recording(
+                args.log, args.out, explorer=args.explorer, progress=progress
+            )
+            print(f"replayed {args.log}: {replayed.summary()}")
+            print(f"wrote {args.out}/map.pgm, map.yaml, map.png, poses.txt, decisions.csv")
+            return 0
         if args.slam_command == "replay":
             result = replay_log(
                 args.log,
@@ -78,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             )
             print(bench.summary())
             return 0
-    except (OSError, LogFormatError, ValueError) as exc:
+    except (OSError, LogFormatError, ValueError, RecordingError) as exc:
         print(f"ductd: {exc}", file=sys.stderr)
         return 2
     print(f"ductd: unknown command {args.slam_command!r}", file=sys.stderr)

@@ -1,0 +1,77 @@
+"""A whole autonomous mission in simulation (the daemon, every task, Zenoh on a unix
+socket): it explores, comes home, and leaves a run folder that reads back; its recording
+replays offline into the same exploration decisions."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from drivers.sim.world import load_world
+from ductd.mission.bench import run_mission
+from ductd.mission.simrun import MissionFigures
+from ductd.record.replay import replay_recording
+from ductd.slam.mapio import read_pgm
+
+from .conftest import WORLDS
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[MissionFigures, Path]]:
+    out = tmp_path_factory.mktemp("mission")
+    figures = run_mission(load_world(WORLDS / "straight.toml"), out, timeout_s=600.0)
+    yield figures, out
+
+
+def test_the_mission_explores_everything_and_comes_home(
+    mission: tuple[MissionFigures, Path],
+) -> None:
+    figures, _ = mission
+    r = figures.report
+    assert r["outcome"] == "complete", r["transitions"][-3:]
+    assert r["explored_fraction"] >= 0.99
+    assert r["return_error_m"] <= 0.10
+    assert r["collisions"] == 0 and r["falls"] == 0
+    states = [t["to"] for t in r["transitions"]]
+    assert states[0] == "snooze" and states[-3:] == ["return", "snooze", "done"]
+    assert all(t["reason"] for t in r["transitions"])
+
+
+def test_the_run_folder_holds_every_file_and_they_agree(
+    mission: tuple[MissionFigures, Path],
+) -> None:
+    figures, out = mission
+    for name in ("map.pgm", "map.yaml", "map.png", "trajectory.csv", "topology.json",
+                 "hazards.json", "report.json", "video/index.csv"):  # fmt: skip
+        assert (out / name).is_file(), name
+    report = json.loads((out / "report.json").read_text())
+    assert report["outcome"] == figures.outcome
+    with (out / "trajectory.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["t", "x", "y", "yaw", "gt_x", "gt_y", "gt_yaw"]
+    last = rows[-1]
+    assert math.hypot(float(last["gt_x"]), float(last["gt_y"])) == pytest.approx(
+        report["return_error_m"], abs=1e-3
+    )
+    image = read_pgm(out / "map.pgm")
+    assert (image == 254).sum() > 200 and (image == 0).sum() > 50  # free and wall cells
+    assert "resolution: 0.05" in (out / "map.yaml").read_text()
+
+
+def test_the_recording_replays_into_the_same_decisions(
+    mission: tuple[MissionFigures, Path], tmp_path: Path
+) -> None:
+    _, out = mission
+    replayed = replay_recording(out / "recording", tmp_path)
+    assert replayed.scans > 100 and not replayed.skipped
+    assert replayed.decisions, "the recorded mission took goals"
+    with (tmp_path / "decisions.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    close = [r for r in rows if r["replayed"] == "goal" and float(r["distance_m"]) <= 0.10]
+    assert len(close) >= 0.75 * len(rows)
+    assert (tmp_path / "map.pgm").is_file() and (tmp_path / "poses.txt").is_file()
