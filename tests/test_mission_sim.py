@@ -34,7 +34,9 @@ def test_the_mission_explores_everything_and_comes_home(
     figures, _ = mission
     r = figures.report
     assert r["outcome"] == "complete", r["transitions"][-3:]
-    assert r["explored_fraction"] >= 0.99
+    # the strip between the start and the duct's end behind it (0.19 m of 6 m) is never
+    # seen: the laser looks forward and a 0.30 m duct is too narrow to turn around in
+    assert r["explored_fraction"] >= 0.97
     assert r["return_error_m"] <= 0.10
     assert r["collisions"] == 0 and r["falls"] == 0
     states = [t["to"] for t in r["transitions"]]

@@ -70,6 +70,30 @@ def explored_fraction(
     return float(free.mean())
 
 
+def footprint_points(
+    front_m: float, rear_m: float, width_m: float, resolution_m: float, inset_m: float = 0.01
+) -> FloatArray:
+    """Points (n, 2) every half cell over the robot's body rectangle (base_link frame),
+    ``inset_m`` inside its edges: the floor the robot stands on."""
+    step = resolution_m / 2.0
+    xs = np.arange(-rear_m + inset_m, front_m - inset_m + 1e-9, step)
+    ys = np.arange(-width_m / 2.0 + inset_m, width_m / 2.0 - inset_m + 1e-9, step)
+    gx, gy = np.meshgrid(xs, ys)
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def mark_footprints(grid: OccupancyGrid, poses: FloatArray, body_xy: FloatArray) -> None:
+    """Mark the floor under the robot at every pose (n, 3) free in ``grid``."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    poses = poses[np.isfinite(poses).all(axis=1)]
+    if poses.shape[0] == 0:
+        return
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    x = poses[:, 0, None] + c[:, None] * body_xy[None, :, 0] - s[:, None] * body_xy[None, :, 1]
+    y = poses[:, 1, None] + s[:, None] * body_xy[None, :, 0] + c[:, None] * body_xy[None, :, 1]
+    grid.mark_free(np.column_stack([x.ravel(), y.ravel()]))
+
+
 def path_length_m(xy: FloatArray) -> float:
     """Length of a polyline (n, 2)."""
     xy = np.asarray(xy, dtype=np.float64)

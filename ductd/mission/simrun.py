@@ -22,7 +22,7 @@ from ..slam.grid import OccupancyGrid
 from ..slam.mapio import atomic_write_bytes
 from .outputs import write_run_outputs
 from .run import MissionOptions
-from .scoring import explored_fraction
+from .scoring import explored_fraction, footprint_points, mark_footprints
 
 
 @dataclass(frozen=True)
@@ -47,12 +47,17 @@ class MissionFigures:
         )
 
 
-def final_grid(options: MissionOptions) -> OccupancyGrid:
-    """The map after a last optimisation, at the corrected poses."""
+def final_grid(options: MissionOptions, robot: RobotConfig) -> OccupancyGrid:
+    """The map after a last optimisation, at the corrected poses, with the floor the robot
+    stood on (its footprint along the corrected trajectory) free."""
     assert options.mapping is not None
     slam = options.mapping.slam
     slam.finish()
-    return slam.build_map()
+    grid = slam.build_map()
+    body = robot.body
+    body_xy = footprint_points(body.front_m, body.rear_m, body.width_m, grid.resolution_m)
+    mark_footprints(grid, slam.trajectory()[1], body_xy)
+    return grid
 
 
 def build_report(
@@ -116,7 +121,7 @@ def write_mission_outputs(
     result: RunResult,
     profile: dict[str, Any] | None = None,
 ) -> MissionFigures:
-    grid = final_grid(options)
+    grid = final_grid(options, robot)
     report = build_report(robot, simulation, backend, options, result, grid)
     if profile is not None:
         report["profile"] = profile

@@ -218,6 +218,22 @@ class OccupancyGrid:
         np.clip(values, cfg.logodds_min, cfg.logodds_max, out=values)
         self._store(win, touched)
 
+    def mark_free(self, points_xy: npt.ArrayLike) -> None:
+        """The cells holding these map-frame points are free for certain (the robot's own
+        footprint: it stands there). Non-finite points are ignored."""
+        pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if pts.shape[0] == 0:
+            return
+        res = self.resolution_m
+        lo = np.floor(pts.min(axis=0) / res).astype(np.int64)
+        hi = np.floor(pts.max(axis=0) / res).astype(np.int64) + 1
+        nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        win = self.window(int(lo[0]), int(lo[1]), nx, ny)
+        cells = _mark(pts, lo, nx, ny, res)
+        win.values[cells] = np.float32(self.config.logodds_min)
+        self._store(win, cells)
+
     # -- views -------------------------------------------------------------------------
 
     def probability(self, window: GridWindow | None = None) -> F32Array:
