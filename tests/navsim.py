@@ -8,10 +8,11 @@ and its command goes through the motor task's limits and ramps to the wheels.
 
 The global map is an ``OccupancyGrid`` built beforehand by inserting laser scans taken at
 ground-truth poses every 0.3 m along the reachable duct centrelines (four headings per
-place, so the 240 degree scanner sees all round and every cell gets several updates). That is a "perfect SLAM" map with the real grid's
-thresholds, noise-thickened walls and half-cell quantisation; driving an explorer first
-would only add minutes per world. Holes, low bars and bumps are not in it: the laser does
-not see them, so the navigator discovers them with the arm, as on the robot.
+place, so the 240 degree scanner sees all round and every cell gets several updates).
+That is a "perfect SLAM" map with the real grid's thresholds, noise-thickened walls and
+half-cell quantisation, made in seconds; driving an explorer first would add minutes per
+world and test the explorer, not navigation. Holes, low bars and bumps are not in it: the
+laser does not see them, so the navigator discovers them with the arm, as on the robot.
 
 Collisions and falls are the physics' own events (``drain_events``).
 """
@@ -405,3 +406,78 @@ class ClosedLoop:
 
     def world_pose(self) -> Pose2D:
         return self.sim.ground_truth()
+
+
+# --------------------------------------------------------------------------- goal sets
+
+
+@dataclass
+class WorldRun:
+    """Outcomes of a chain of goals in one world, with the figures the benchmark reports."""
+
+    name: str
+    outcomes: list[GoalOutcome] = field(default_factory=list)
+    path_ratios: list[float] = field(default_factory=list)  # first plan / unit-cost shortest
+    map_s: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def collisions(self) -> int:
+        return sum(o.collisions for o in self.outcomes)
+
+    @property
+    def falls(self) -> int:
+        return sum(o.falls for o in self.outcomes)
+
+
+def sample_goals(
+    cl: ClosedLoop,
+    rng: np.random.Generator,
+    reachable: int,
+    unreachable: int,
+    margin_m: float = 0.02,
+) -> list[tuple[tuple[float, float], bool]]:
+    """Goals (map frame) from the reachable floor's centre space and from the floor the
+    start cannot reach (behind holes, bars, bumps; narrow branches), shuffled."""
+    pts = sample_points(centre_space(cl.geometry, cl.robot, margin_m), 0.1, rng)
+    picks = [(p, True) for p in cl.frames.to_map(pts[rng.permutation(len(pts))[:reachable]])]
+    if unreachable:
+        space = unreachable_space(cl.geometry, cl.robot, margin_m)
+        upts = sample_points(space, 0.05, rng) if not space.is_empty else np.zeros((0, 2))
+        chosen = upts[rng.permutation(len(upts))[:unreachable]]
+        picks += [(p, False) for p in cl.frames.to_map(chosen)]
+    order = rng.permutation(len(picks))
+    return [((float(picks[i][0][0]), float(picks[i][0][1])), picks[i][1]) for i in order]
+
+
+def run_world(
+    world: World,
+    goals_reachable: int,
+    goals_unreachable: int,
+    *,
+    seed: int = 3,
+    timeout_per_m_s: float = 25.0,
+) -> WorldRun:
+    """Chain goals through one world (see ``sample_goals``) and collect the figures."""
+    import time
+
+    from ductd.nav.planner import shortest_path_length_m
+
+    started = time.perf_counter()
+    cl = ClosedLoop(world, seed=seed)
+    run = WorldRun(world.name, map_s=time.perf_counter() - started)
+    rng = np.random.default_rng(seed + 7)
+    for goal, reachable in sample_goals(cl, rng, goals_reachable, goals_unreachable):
+        start = cl.pose()[:2]
+        costmap = cl.navigator.global_map.costmap()
+        timeout = 120.0 + timeout_per_m_s * math.hypot(goal[0] - start[0], goal[1] - start[1])
+        outcome = cl.run_goal(goal, reachable=reachable, timeout_s=timeout)
+        run.outcomes.append(outcome)
+        if outcome.status == "succeeded" and len(outcome.first_plan_xy) and costmap is not None:
+            shortest = shortest_path_length_m(costmap, start, goal, cl.nav_config)
+            if math.isfinite(shortest) and shortest > 0.3:
+                run.path_ratios.append(outcome.planned_length_m / shortest)
+        if cl.sim.fallen:
+            break
+    run.wall_s = time.perf_counter() - started
+    return run

@@ -116,6 +116,13 @@ class NavConfig(BaseModel):
     hole_radius_m: float = Field(
         0.05, ge=0.0, le=0.5, description="lethal disc marked where the floor sensor sees a hole"
     )
+    hole_spans_duct: bool = Field(
+        True,
+        description=(
+            "a hole seen at the arm tip is marked across the duct, wall to wall (most "
+            "trapdoors span the duct: the section becomes a dead end)"
+        ),
+    )
     contact_radius_m: float = Field(
         0.06, ge=0.0, le=0.5, description="lethal disc marked at a bumper contact or low bar"
     )
@@ -206,7 +213,7 @@ class NavConfig(BaseModel):
         0.02, gt=0.0, le=0.3, description="a sharp vertex is reached within this distance"
     )
     slow_clearance_m: float = Field(
-        0.05,
+        0.07,
         ge=0.0,
         le=1.0,
         description="below this body clearance the speed is scaled down towards min_speed",

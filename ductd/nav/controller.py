@@ -14,17 +14,28 @@ Each ``PathFollower.compute`` call (one control cycle) does, on the current path
 4. Mode, from the heading error to the target:
    - small: drive forward on the pure-pursuit arc ``curvature = 2 y / d^2``;
    - above ``rotate_heading_rad``: turn in place (until below ``rotate_done_rad``) when the
-     footprint can turn there, i.e. its swept circle is clear of the local costmap or every
-     footprint between the current and the wanted heading is;
-   - otherwise, if the target is behind: back along the path on the same arc formula
-     (in a 0.25 m duct the 0.136 m swept circle does not fit: the robot must reverse);
-   - else a slow forward arc.
+     footprint can turn there: its swept circle (0.136 m) is clear of the local costmap by
+     ``rotate_margin_m``, or every footprint between the current and the wanted heading
+     keeps ``collision_margin_m + rotate_margin_m`` (wheel slip moves the centre during a
+     turn). A turn under way is re-checked for its next 0.3 rad only; if that is blocked
+     it *unwinds* back to the heading it started from (just swept, so clear) and no new
+     turn starts on that spot;
+   - target behind and no turn possible: back along the path on gentle arcs
+     (``reverse_speed_m_s``), only when the caller allows it (the navigator allows it over
+     floor already driven); else stop with ``needs_turn`` so the navigator can look for a
+     turning spot (in a 0.25 m duct the swept circle never fits: the robot must reverse
+     to a junction);
+   - a forward arc that does not fit with the heading off: straighten up on the spot if
+     that turn fits, else stop with ``needs_turn``;
+   - next to the goal, if it lies nearly on the heading line: creep straight onto it.
 5. Speed: peak ``max_speed_m_s``, reduced on tight arcs (turn-rate limit), with the heading
    error, near obstacles (body clearance below ``slow_clearance_m``) and near the goal.
 6. Safety: the commanded arc is rolled out for ``collision_horizon_s`` and the footprint's
-   perimeter looked up in the local costmap's clearance at each step; if it would come
-   within ``collision_margin_m`` of an obstacle the speed is halved, then quartered, then
-   the robot stops ("blocked": the navigator replans).
+   perimeter (every 2 cm) looked up in the local costmap at each step (a sample in a cell
+   holding a laser point counts as touching: interpolation cannot resolve the last
+   millimetres before a wall); if it would come within ``collision_margin_m`` of an
+   obstacle the speed is halved, then quartered, then the robot stops ("blocked": the
+   navigator replans).
 7. Limits: the output is ramped from the previous one by the acceleration limits.
 
 Everything is a few small numpy operations on at most a few hundred points: well under a
@@ -40,7 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .config import NavConfig
-from .costmap import Costmap
+from .costmap import COST_LETHAL, Costmap
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -108,7 +119,11 @@ def footprint_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray
     px, py = perimeter[:, 0], perimeter[:, 1]
     wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
     wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
-    d = local.clearance_at(np.column_stack([wx.ravel(), wy.ravel()]))
+    pts = np.column_stack([wx.ravel(), wy.ravel()])
+    d = local.clearance_at(pts)
+    # interpolation cannot resolve the last millimetres before a line of laser points (a
+    # footprint edge could pass through it): a sample in a cell holding a point touches
+    d[local.cost_at(pts) == COST_LETHAL] = 0.0
     return np.asarray(d.reshape(len(poses), len(px)).min(axis=1), dtype=np.float64)
 
 
@@ -278,6 +293,10 @@ class PathFollower:
             to_goal <= cfg.xy_goal_tolerance_m and remaining <= cfg.xy_goal_tolerance_m + 0.1
         ):
             return self._finish(pose, dt_s, local)
+        if local is not None and to_goal < cfg.lookahead_min_m + cfg.xy_goal_tolerance_m:
+            final = self._final_approach(pose, goal, remaining, local, dt_s, reverse_allowed)
+            if final is not None:
+                return final
         speed_for_look = abs(velocity[0])
         if self.mode == "reverse":
             speed_for_look = max(speed_for_look, REVERSE_LOOKAHEAD_M / self.config.lookahead_time_s)
@@ -360,6 +379,8 @@ class PathFollower:
                 self._turn_origin = pose[2]
                 limit = self._turn_limit(heading_error, centre)
                 return self._turn(heading_error, "rotate", dt_s, limit)
+            if abs(heading_error) > cfg.rotate_heading_rad / 2:
+                return Command(command.v_m_s, command.w_rad_s, command.mode, command.reason, True)
         return command
 
     # -- pieces -----------------------------------------------------------------------
@@ -464,6 +485,34 @@ class PathFollower:
         self.mode = "blocked"
         out = self._out(0.0, 0.0, "blocked", dt_s, reason)
         return Command(out.v_m_s, out.w_rad_s, out.mode, out.reason, needs_turn)
+
+    def _final_approach(
+        self,
+        pose: tuple[float, float, float],
+        goal: npt.ArrayLike,
+        remaining: float,
+        local: Costmap,
+        dt_s: float,
+        reverse_allowed: bool,
+    ) -> Command | None:
+        """Next to the goal, pure pursuit's target swings wildly with every centimetre; if
+        the goal lies nearly on the robot's heading line, creep straight onto it instead."""
+        cfg = self.config
+        g = np.asarray(goal, dtype=np.float64)
+        dx, dy = g[0] - pose[0], g[1] - pose[1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        along, across = c * dx + s * dy, -s * dx + c * dy
+        if abs(across) > 0.7 * cfg.xy_goal_tolerance_m or (along < 0.0 and not reverse_allowed):
+            return None
+        speed = min(
+            cfg.min_speed_m_s + abs(along),
+            cfg.reverse_speed_m_s if along < 0 else cfg.max_speed_m_s,
+        )
+        mode = "reverse" if along < 0 else "follow"
+        v = math.copysign(speed, along)
+        return self._arc_motion(
+            pose, v, 1.0 if along >= 0 else -1.0, 0.0, 1.0, remaining, local, dt_s, mode
+        )
 
     def _turn_limit(self, step: float, centre_clearance: float) -> float:
         """Turn rate allowed: full when the swept circle is clear, else slow enough to stop

@@ -12,8 +12,13 @@ follow costmap_2d:
 - 1..252: inflation, ``252 exp(-k (d - r_inscribed))`` for a centre-to-obstacle distance
   ``d`` up to ``inflation_radius_m``, so cost-aware paths keep to the duct centre;
 - ``COST_UNKNOWN`` (255): never observed (and not within the inscribed radius of a wall).
-  Not traversable unless ``plan_through_unknown``. Unknown cells are *not* inflated: the
-  edge of the map (free next to unknown) is where an explorer sends its goals.
+  Not traversable unless ``plan_through_unknown``. With ``inflate_unknown`` (default)
+  unknown cells are inflated like obstacles, because a passage whose walls were never seen
+  must not look wide (a 0.12 m branch seen only end-on would otherwise be free); unknown
+  cells touching an occupied cell are the wall's fringe and are not counted. The map edge
+  is therefore lethal, and a goal there (an explorer's map-edge goal) is moved by the
+  Navigator to the nearest free cell (``unknown_goal_snap_m``); ``wall_clearance_m``
+  tells the two cases apart.
 
 Every costmap also carries ``clearance_m``: the distance from each cell centre to the
 nearest obstacle (capped a little beyond ``inflation_radius_m``), which the controller and
@@ -26,10 +31,18 @@ Three builders:
   caller pastes (and the surroundings of new hazards), re-inflating each changed window
   padded by the inflation radius; the distance transform is
   ``scipy.ndimage.distance_transform_edt`` over the padded window.
-- ``LocalCostmap``: a rolling window around the robot built from recent laser end points
-  in the map frame (kept on a 1 cm voxel grid, newest first, for ``local_history_s``).
-  Its clearance is the exact distance from each cell centre to the nearest end point
-  (a k-d tree query), so a 0.25 m duct measures 0.25 m, not "5 or 6 cells".
+- ``LocalCostmap``: a rolling window (``local_size_m``) of recent laser end points in the
+  map frame, one averaged point per 1 cm voxel (repeated views average the ~1 cm laser
+  noise out), aged out after ``local_history_s``, dropped outside the window, and cleared
+  when a newer scan sees through them (costmap_2d's raytrace clearing, with a tolerance
+  of several noise sigmas so walls are not biased outwards). ``build`` makes a dense
+  ``local_grid_size_m`` grid around the robot whose clearance is the distance from each
+  cell centre to the nearest point (a k-d tree query, less half a voxel), and the costmap
+  answers exact point queries (``clearance_exact``) anywhere in the window: a 0.25 m
+  duct measures 0.25 m, not "5 or 6 cells". ``scan_end_points`` turns a scan into those
+  points, averaging neighbouring beams where the range is continuous.
+- ``DrivenFloor``: cells the footprint has covered or the arm's floor sensor has seen;
+  the only floor the robot may back up over (the arm senses holes only ahead).
 - ``HazardLayer``: holes, bars and bump contacts as lethal discs in the map frame. The
   laser cannot see them, so nothing ever clears them; both builders merge them in.
 """
@@ -336,10 +349,12 @@ class HazardLayer:
         return np.asarray(np.maximum(d - h[None, :, 2], 0.0).min(axis=1), dtype=np.float64)
 
     def rasterise(self, ix0: int, iy0: int, nx: int, ny: int, resolution_m: float) -> BoolArray:
-        """Cells (of a window) whose centre lies in a hazard disc or under its centre."""
+        """Cells (of a window) that a hazard disc touches (centre within radius plus half
+        a cell diagonal: conservative, the disc never shrinks to the cells it covers)."""
         mask = np.zeros((ny, nx), dtype=bool)
         res = resolution_m
-        for x, y, r in self._xyr:
+        for x, y, r0 in self._xyr:
+            r = r0 + res * math.sqrt(0.5)
             c_lo = max(math.floor((x - r) / res) - ix0, 0)
             c_hi = min(math.floor((x + r) / res) - ix0 + 1, nx)
             r_lo = max(math.floor((y - r) / res) - iy0, 0)

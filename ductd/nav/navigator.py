@@ -25,6 +25,13 @@ Inputs, any time:
   A goal at the edge of the known map is moved to the nearest free cell.
 - ``cancel()``; ``start_dead_end_recovery(now_s)`` (retract, back up, turn around).
 
+Where a turn the path needs does not fit (narrow ducts), the navigator looks for a
+*turning spot* within 0.45 m on driven floor where the swept circle fits (a junction, a
+wider duct), drives there in a straight line and plans on from it. Backing up is allowed
+only over driven floor (``driven``: the footprint's cells and the arm's floor readings).
+A hole at the arm tip is marked across the duct, wall to wall, when ``hole_spans_duct``
+(the seed paper: most trapdoors span the duct, the section becomes a dead end).
+
 ``step(now_s, pose, velocity, local_points_xy=None, map_update=None)`` then: replans at
 ``replan_period_s``, when the path ahead is blocked in the global costmap with the local
 obstacles merged in, when the robot is off the path, after a new hazard, and when the
@@ -80,6 +87,10 @@ ARM_RETRACT = "retract"
 _EMPTY = np.zeros((0, 2))
 _EMPTY.flags.writeable = False
 
+#: A hole is marked across the duct at most this far either side of the tip, up to where
+#: the laser sees a wall (within this distance of a laser point).
+HOLE_SPAN_M = 0.7
+HOLE_WALL_M = 0.02
 #: A turning spot is looked for this far around the robot, with this much clearance to
 #: spare beyond what a turn needs; its detour is kept at least this long before replanning.
 TURN_SPOT_RADIUS_M = 0.45
@@ -241,7 +252,8 @@ class Navigator:
         ):
             self.driven.add_points(np.array(tip_xy))  # floor the arm has seen
         if floor_range_m is None:
-            found.append(self.mark_hazard(now_s, "hole", tip_xy))  # type: ignore[arg-type]
+            for xy in self._across_duct(tip_xy) if cfg.hole_spans_duct else [tip_xy]:
+                found.append(self.mark_hazard(now_s, "hole", xy))  # type: ignore[arg-type]
         elif floor_sensor_height_m - floor_range_m > cfg.climb_height_m:
             found.append(self.mark_hazard(now_s, "bump", tip_xy))  # type: ignore[arg-type]
         if (
@@ -252,6 +264,23 @@ class Navigator:
         if bumper_pressed and not self.contact_is_wall(tip_xy):
             found.append(self.mark_hazard(now_s, "contact", tip_xy))  # type: ignore[arg-type]
         return [h for h in found if h is not None]
+
+    def _across_duct(self, tip_xy: tuple[float, float]) -> list[tuple[float, float]]:
+        """Points every hole radius on the line through the tip across the robot's heading,
+        out to the laser-seen walls on both sides (at most ``HOLE_SPAN_M`` each way)."""
+        if self._pose is None or self.local.costmap is None:
+            return [tip_xy]
+        step = max(self.config.hole_radius_m, 0.02)
+        across = np.array([-math.sin(self._pose[2]), math.cos(self._pose[2])])
+        offsets = np.arange(step, HOLE_SPAN_M + 1e-9, step)
+        tip = np.asarray(tip_xy, dtype=np.float64)
+        keep = [tip]
+        for side in (1.0, -1.0):
+            line = tip + side * offsets[:, None] * across
+            wall = self.local.costmap.clearance_exact(line) <= HOLE_WALL_M
+            stop = int(np.argmax(wall)) if wall.any() else len(line)
+            keep.extend(line[:stop])
+        return [(float(x), float(y)) for x, y in keep]
 
     def contact_is_wall(self, tip_xy: tuple[float, float]) -> bool:
         """Whether a bumper contact at the tip is a wall the laser sees: a recent laser

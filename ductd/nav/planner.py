@@ -12,7 +12,8 @@ The graph is cached per costmap object and the tree per goal cell.
 Smoothing. The cell path is shortcut by a level-synchronous Douglas-Peucker split: every
 interval of the path is tested at once (its straight segment sampled every half cell); a
 segment is kept when no sample costs more than the most expensive cell of the path it
-replaces (so a shortcut never cuts into inflated cost) and none is lethal; the others split
+replaces (so a shortcut never cuts into inflated cost) and none is lethal (sampled over a
+band half a cell to either side, so no cell it touches is missed); the others split
 at their middle and are tested in the next round. The vertices are then resampled every
 ``waypoint_spacing_m`` (corners kept).
 
@@ -252,7 +253,11 @@ def goal_problem(costmap: Costmap, goal_xy: npt.ArrayLike, allow_unknown: bool) 
         return f"goal {where} is in unknown space"
     if COST_INSCRIBED <= cost < COST_UNKNOWN:
         clearance = float(costmap.clearance_at(goal)[0])
-        what = "inside an obstacle or hazard" if cost > COST_INSCRIBED else "too close to a wall"
+        what = (
+            "inside an obstacle or hazard"
+            if cost > COST_INSCRIBED
+            else "too close to a wall or hazard"
+        )
         return f"goal {where} is {what} (lethal cost, clearance {clearance:.2f} m)"
     return ""
 
@@ -302,6 +307,27 @@ def segment_samples(
     return a_xy[seg] + delta[seg] * t[:, None], offsets
 
 
+def _segment_max_cost(
+    costmap: Costmap, a_xy: FloatArray, b_xy: FloatArray, res: float
+) -> npt.NDArray[np.int64]:
+    """Highest cell cost along each segment a->b, taken over a band half a cell to either
+    side (samples every quarter cell), so no cell the segment touches is missed."""
+    samples, offsets = segment_samples(a_xy, b_xy, res / 4.0)
+    delta = b_xy - a_xy
+    length = np.maximum(np.hypot(delta[:, 0], delta[:, 1]), 1e-12)
+    normal = np.column_stack([-delta[:, 1], delta[:, 0]]) / length[:, None]
+    counts = np.diff(np.append(offsets, len(samples)))
+    side = np.repeat(normal, counts, axis=0) * (res / 2.0)
+    cost = np.maximum(
+        costmap.cost_at(samples).astype(np.int64),
+        np.maximum(
+            costmap.cost_at(samples + side).astype(np.int64),
+            costmap.cost_at(samples - side).astype(np.int64),
+        ),
+    )
+    return np.asarray(np.maximum.reduceat(cost, offsets), dtype=np.int64)
+
+
 def shortcut_path(path_xy: FloatArray, path_costs: npt.ArrayLike, costmap: Costmap) -> FloatArray:
     """Vertices of a shortcut version of a cell path (see the module docstring)."""
     n = len(path_xy)
@@ -309,14 +335,12 @@ def shortcut_path(path_xy: FloatArray, path_costs: npt.ArrayLike, costmap: Costm
         return path_xy.copy()
     costs = np.asarray(path_costs, dtype=np.int64)
     table = _range_max_table(costs)
-    step = costmap.resolution_m * 0.5
+    res = costmap.resolution_m
     keep = np.zeros(n, dtype=bool)
     lo = np.array([0], dtype=np.intp)
     hi = np.array([n - 1], dtype=np.intp)
     while len(lo):
-        samples, offsets = segment_samples(path_xy[lo], path_xy[hi], step)
-        sample_cost = costmap.cost_at(samples).astype(np.int64)
-        seg_max = np.maximum.reduceat(sample_cost, offsets)
+        seg_max = _segment_max_cost(costmap, path_xy[lo], path_xy[hi], res)
         allowed = _range_max(table, lo, hi)
         ok = ((seg_max <= allowed) & (seg_max < COST_INSCRIBED)) | (hi - lo <= 1)
         keep[lo[ok]] = True

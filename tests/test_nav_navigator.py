@@ -1,0 +1,226 @@
+"""The Navigator state machine: goals, statuses, the arm, hazards, map refresh, config."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from ductd.config import RobotConfig
+from ductd.nav.config import NavConfig
+from ductd.nav.controller import rollout
+from ductd.nav.costmap import MapPatch
+from ductd.nav.navigator import Navigator
+from ductd.slam.grid import OccupancyGrid
+
+from .test_nav_costmap import IX0, IY0, RES, corridor, wall_points
+
+CONFIG = NavConfig()
+DT = 0.05
+
+
+def navigator_in_corridor(width_m: float = 0.6, **overrides: object) -> Navigator:
+    nav = Navigator(CONFIG.model_copy(update=overrides) if overrides else CONFIG)
+    nav.update_map(MapPatch(IX0, IY0, RES, corridor(width_m)), 0.0)
+    return nav
+
+
+def scan_of(width_m: float) -> np.ndarray:
+    return wall_points(width_m / 2, -0.5, 2.5)
+
+
+def run(nav: Navigator, pose, seconds: float, width_m: float = 0.6):  # type: ignore[no-untyped-def]
+    """Step the navigator on a kinematic robot; a scan of the corridor every other step."""
+    outputs = []
+    v = w = 0.0
+    t = 0.0
+    for k in range(round(seconds / DT)):
+        points = scan_of(width_m) if k % 2 == 0 else None
+        out = nav.step(t, pose, (v, w), points)
+        outputs.append(out)
+        v, w = out.v_m_s, out.w_rad_s
+        x, y, yaw = rollout(pose, v, w, [DT])[0]
+        pose = (float(x), float(y), float(yaw))
+        t += DT
+        if out.status in ("succeeded", "failed"):
+            break
+    return pose, outputs
+
+
+def test_without_a_goal_it_stays_idle_and_still() -> None:
+    nav = navigator_in_corridor()
+    out = nav.step(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), scan_of(0.6))
+    assert out.status == "idle" and out.v_m_s == 0.0 and out.w_rad_s == 0.0
+    assert out.arm == "sweep"
+
+
+@pytest.mark.parametrize(
+    ("goal", "why"),
+    [
+        ((math.nan, 0.0), "finite"),
+        ((math.inf, 0.0), "finite"),
+        ((9.0, 0.0), "outside the map"),
+        ((1.0, 0.31), "inside an obstacle"),
+        ((1.0, 0.27), "too close to a wall"),
+        ((1.0, 0.8), "unknown space"),
+    ],
+)
+def test_bad_goals_are_refused_with_the_reason_and_change_nothing(
+    goal: tuple[float, float], why: str
+) -> None:
+    nav = navigator_in_corridor()
+    first = nav.set_goal(1.5, 0.0)
+    assert first.accepted
+    reply = nav.set_goal(*goal)
+    assert not reply.accepted and why in reply.reason
+    assert nav.goal == first.goal and nav.status == "planning"
+
+
+def test_a_goal_before_any_map_is_refused() -> None:
+    reply = Navigator(CONFIG).set_goal(1.0, 0.0)
+    assert not reply.accepted and "no map" in reply.reason
+    assert not Navigator(CONFIG).set_goal(0.0, 0.0, yaw=math.nan).accepted
+
+
+def test_a_goal_at_the_edge_of_the_known_map_is_moved_onto_free_floor() -> None:
+    grid = corridor(0.6)
+    grid[:, 40:] = -1  # known up to x = 1.5 m only
+    nav = Navigator(CONFIG)
+    nav.update_map(MapPatch(IX0, IY0, RES, grid), 0.0)
+    reply = nav.set_goal(1.55, 0.0)  # just beyond the edge, where an explorer aims
+    assert reply.accepted and "edge" in reply.reason
+    assert reply.goal is not None and reply.goal[0] < 1.5
+    assert not nav.set_goal(2.5, 0.0).accepted  # far into the unknown: refused
+
+
+def test_it_drives_to_a_goal_and_reports_progress() -> None:
+    nav = navigator_in_corridor()
+    assert nav.set_goal(1.5, 0.05).accepted
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 60.0)
+    assert outputs[-1].status == "succeeded" and outputs[-1].reason == "goal reached"
+    assert math.hypot(pose[0] - 1.5, pose[1] - 0.05) <= CONFIG.xy_goal_tolerance_m
+    remaining = [o.distance_remaining_m for o in outputs if o.status == "following"]
+    assert remaining[0] > 1.3 and remaining[-1] < 0.15
+    assert len(outputs[1].path_xy) > 10
+    after = nav.step(100.0, pose, (0.0, 0.0), scan_of(0.6))
+    assert after.status == "succeeded" and after.v_m_s == 0.0  # latched until a new goal
+
+
+def test_the_arm_retracts_before_turning_in_place_and_sweeps_before_driving() -> None:
+    nav = navigator_in_corridor()
+    assert nav.set_goal(0.0, 0.0).accepted
+    _, outputs = run(nav, (0.6, 0.0, 0.0), 60.0)  # the goal is behind: turn first
+    assert outputs[-1].status == "succeeded"
+    turning = [k for k, o in enumerate(outputs) if o.w_rad_s != 0.0 and o.v_m_s == 0.0]
+    first_turn = turning[0]
+    retract_from = next(k for k, o in enumerate(outputs) if o.arm == "retract")
+    assert retract_from < first_turn
+    assert (first_turn - retract_from) * DT >= CONFIG.arm_retract_s - 1e-9
+    assert all(outputs[k].arm == "retract" for k in turning)
+    first_forward = next(k for k, o in enumerate(outputs) if o.v_m_s > 0.0)
+    sweep_from = max(k for k in range(first_forward) if outputs[k].arm == "retract") + 1
+    assert (first_forward - sweep_from) * DT >= CONFIG.arm_sweep_s - 1e-9
+
+
+def test_a_hole_under_the_arm_stops_the_robot_and_the_goal_behind_it_fails() -> None:
+    nav = navigator_in_corridor(width_m=0.3)
+    assert nav.set_goal(2.0, 0.0).accepted
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 8.0, width_m=0.3)
+    assert outputs[-1].status == "following" and outputs[-1].v_m_s > 0.05
+    hazards = nav.report_arm(
+        8.0, (pose[0] + 0.2, pose[1]), floor_range_m=None, bumper_pressed=False
+    )
+    assert hazards and all(h.kind == "hole" for h in hazards)
+    span = [h.y for h in hazards]
+    assert max(span) >= 0.1 - 1e-6 and min(span) <= -0.1 + 1e-6  # marked wall to wall
+    out = nav.step(8.05, pose, (outputs[-1].v_m_s, 0.0), scan_of(0.3))
+    assert out.v_m_s == 0.0 and out.w_rad_s == 0.0
+    assert out.status == "failed" and "not connected" in out.reason
+    nav.update_map(MapPatch(IX0, IY0, RES, corridor(0.3)), 9.0)  # the laser sees floor
+    costmap = nav.global_map.costmap()
+    assert costmap is not None
+    assert costmap.cost_at([[hazards[0].x, hazards[0].y]])[0] == 254  # the hole stays
+    assert nav.set_goal(2.0, 0.0).accepted  # free floor beyond the hole: a valid goal...
+    again = nav.step(9.1, pose, (0.0, 0.0), scan_of(0.3))
+    assert again.status == "failed" and "not connected" in again.reason  # ...cut off
+
+
+def test_bumper_contacts_at_a_laser_wall_are_not_hazards() -> None:
+    nav = navigator_in_corridor(width_m=0.3)
+    nav.add_scan(0.0, scan_of(0.3), (0.5, 0.0))
+    assert nav.report_arm(0.0, (0.6, 0.145), floor_range_m=0.03, bumper_pressed=True) == []
+    marked = nav.report_arm(0.0, (0.6, 0.0), floor_range_m=0.03, bumper_pressed=True)
+    assert [h.kind for h in marked] == ["contact"]
+    bump = nav.report_arm(0.0, (0.9, 0.0), floor_range_m=0.012, bumper_pressed=False)
+    assert [h.kind for h in bump] == ["bump"]  # 18 mm of floor obstacle: over the climb
+    bar = nav.report_arm(
+        0.0, (1.2, 0.0), floor_range_m=0.03, bumper_pressed=False, ceiling_range_m=0.03
+    )  # something 8 cm above the floor
+    assert [h.kind for h in bar] == ["bar"]
+    assert len(nav.hazards) == 3
+
+
+def test_cancel_stops_and_forgets_the_goal() -> None:
+    nav = navigator_in_corridor()
+    nav.set_goal(1.5, 0.0)
+    run(nav, (0.0, 0.0, 0.0), 3.0)
+    nav.cancel()
+    out = nav.step(3.1, (0.2, 0.0, 0.0), (0.08, 0.0), scan_of(0.6))
+    assert out.status == "idle" and out.v_m_s == 0.0 and out.goal is None
+
+
+def test_a_non_finite_pose_stops_the_robot() -> None:
+    nav = navigator_in_corridor()
+    nav.set_goal(1.5, 0.0)
+    run(nav, (0.0, 0.0, 0.0), 3.0)
+    out = nav.step(3.1, (math.nan, 0.0, 0.0), (0.08, 0.0))
+    assert out.v_m_s == 0.0 and out.w_rad_s == 0.0 and "not finite" in out.reason
+
+
+def test_the_growing_grid_is_read_at_most_every_period() -> None:
+    grid = OccupancyGrid()
+    xs = np.arange(0.05, 3.0, 0.02)
+    walls = np.vstack(
+        [
+            np.column_stack([xs, np.full_like(xs, 0.3)]),
+            np.column_stack([xs, np.full_like(xs, -0.3)]),
+        ]
+    )
+    for _ in range(6):
+        grid.insert_scan((0.0, 0.0), walls, np.ones(len(walls), dtype=bool))
+    nav = Navigator(CONFIG)
+    assert nav.update_map(grid, 0.0)  # the first read takes it all
+    assert nav.global_map.costmap() is not None
+    assert not nav.update_map(grid, 0.5, robot_xy=(1.0, 0.0))  # too soon
+    assert nav.update_map(grid, CONFIG.global_update_period_s + 0.1, robot_xy=(1.0, 0.0))
+    assert nav.update_map(grid, 0.6, full=True)  # a loop closure: read it all now
+    with pytest.raises(TypeError, match="OccupancyGrid"):
+        nav.update_map("map.pgm", 1.0)
+
+
+def test_dead_end_recovery_turns_the_robot_around() -> None:
+    nav = navigator_in_corridor(width_m=0.6)
+    reply = nav.start_dead_end_recovery(0.0)
+    assert reply.accepted
+    pose, outputs = run(nav, (1.0, 0.0, 0.0), 20.0)
+    statuses = {o.status for o in outputs}
+    assert "recovering" in statuses
+    final = nav.step(20.0, pose, (0.0, 0.0), scan_of(0.6))
+    assert final.status == "idle" and "turned around" in final.reason
+    assert abs(abs(pose[2]) - math.pi) < 0.15 and pose[0] < 1.0 - 0.04
+
+
+def test_config_refuses_unknown_keys_and_bad_values() -> None:
+    with pytest.raises(ValidationError, match="extra"):
+        NavConfig(speed=1.0)  # type: ignore[call-arg]
+    with pytest.raises(ValidationError, match="resolution_m"):
+        NavConfig(resolution_m=0.2)
+    with pytest.raises(ValidationError, match="max_speed_m_s"):
+        NavConfig(max_speed_m_s=0.2)
+    with pytest.raises(ValidationError, match="inflation_radius_m"):
+        NavConfig(inflation_radius_m=0.05)
+    robot = NavConfig.for_robot(RobotConfig())
+    assert robot.inscribed_radius_m == pytest.approx(0.08)
+    assert robot.circumscribed_radius_m == pytest.approx(math.hypot(0.11, 0.08))
