@@ -127,7 +127,8 @@ def test_reaching_a_frontier_that_stays_blacklists_it() -> None:
     assert isinstance(goal, Goal)
     again = ex.decide(seen, (goal.x_m, goal.y_m, 0.0), 1.0)  # arrived, looked
     assert isinstance(again, Complete)
-    assert ex.counts["blacklisted"] == 1
+    assert ex.counts["blacklisted"] >= 1
+    assert ex.looked == [goal.xy]
 
 
 def test_a_hazard_closes_the_way_beyond_it() -> None:

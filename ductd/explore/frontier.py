@@ -89,6 +89,7 @@ def frontier_targets(
     snap_max_m: float = 0.4,
     cost_fn: CostFn | None = None,
     open_cells: float = 2.0,
+    wall_gap_cells: int = 2,
 ) -> list[FrontierTarget]:
     """Every reachable frontier cluster of the window as a drivable goal, cheapest first."""
     res = tw.resolution_m
@@ -223,6 +224,7 @@ class FrontierExplorer:
         self.goals: list[Goal] = []
         self.dead_ends: list[tuple[float, float, str]] = []
         self._last_goal: Goal | None = None
+        self.looked: list[tuple[float, float]] = []  # goals reached (and looked from)
         self._last_pose: tuple[float, float, float] | None = None
         self.counts = {"decisions": 0, "goals": 0, "failures": 0, "blacklisted": 0, "hazards": 0}
 
@@ -235,6 +237,10 @@ class FrontierExplorer:
         self.counts["decisions"] += 1
         self._last_pose = pose
         self.cuts.orient(pose)
+        last = self._last_goal
+        if last is not None and math.dist(pose[:2], last.xy) <= cfg.reached_m:
+            self.looked.append(last.xy)  # arrived and looked
+        self._last_goal = None
         if cfg.look_back_first and self.counts["decisions"] == 1:
             yaw = math.remainder(pose[2] + math.pi, 2 * math.pi)
             return Goal(pose[0], pose[1], "look behind", 0, yaw)
@@ -252,13 +258,8 @@ class FrontierExplorer:
             )
             if target is None:
                 return Complete("no reachable frontier left")
-            last = self._last_goal
-            if (
-                last is not None
-                and math.dist(pose[:2], last.xy) <= cfg.reached_m
-                and math.dist(target.xy, last.xy) <= cfg.same_goal_m
-            ):
-                # went there, looked, and the same frontier is still the best: unreachable
+            if self._looked_from(target.xy):
+                # looked from there already and it is still the best: cannot be resolved
                 self._add_blacklist(target.xy)
                 self._add_blacklist(target.aim_xy)
                 continue
@@ -293,6 +294,13 @@ class FrontierExplorer:
     def _cut(self, kind: str, x: float, y: float) -> None:
         self.cuts.add(kind, x, y)  # oriented at the next decision (``HazardCuts.orient``)
         self._add_blacklist((x, y))
+
+    def _looked_from(self, xy: tuple[float, float]) -> bool:
+        if not self.looked:
+            return False
+        pts = np.asarray(self.looked)
+        near = np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]) <= self.config.same_goal_m
+        return bool(near.any())
 
     def _add_blacklist(self, xy: tuple[float, float]) -> None:
         self.counts["blacklisted"] += 1

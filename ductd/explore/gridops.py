@@ -200,18 +200,38 @@ def wall_cost(clearance: FloatArray, min_clearance_m: float, weight: float = 3.0
 
 
 def frontier_mask(
-    free: BoolArray, unknown: BoolArray, occupied: BoolArray | None = None, open_cells: float = 2.0
+    free: BoolArray,
+    unknown: BoolArray,
+    occupied: BoolArray | None = None,
+    open_cells: float = 2.0,
+    wall_gap_cells: int = 2,
 ) -> BoolArray:
     """Free cells with a 4-neighbour in *open* unknown space.
 
-    With ``occupied`` given, an unknown cell is open only if it lies at least ``open_cells``
-    cells from every occupied cell: room for the robot. A wall line pierced by grazing beams
-    leaves free cells beside unknown cells *in* the wall (or just behind it); those are not a
-    way into unexplored duct, while the mouth of an unseen branch or the unseen stretch of a
-    duct ahead is.
+    With ``occupied`` given, walls are first mended (``mended_walls``: gaps of up to
+    ``wall_gap_cells`` in a straight wall line closed) and an unknown cell is open only if
+    it lies at least ``open_cells`` cells from every wall cell: room for the robot. A wall
+    line pierced by grazing beams leaves free cells beside unknown cells *in* the wall (or
+    just behind it); those are not a way into unexplored duct, while the mouth of an unseen
+    branch (at least a duct wide) or the unseen stretch of a duct ahead is.
     """
-    target = open_unknown(unknown, occupied, open_cells)
+    if occupied is None:
+        return free & ndimage.binary_dilation(unknown, structure=FOUR)
+    walls = mended_walls(occupied, wall_gap_cells) & ~free  # free space is never sealed
+    target = open_unknown(unknown, walls, open_cells)
     return free & ndimage.binary_dilation(target, structure=FOUR)
+
+
+def mended_walls(occupied: BoolArray, gap_cells: int = 2) -> BoolArray:
+    """Occupied cells plus gaps of up to ``gap_cells`` in straight wall lines (a closing
+    along rows and along columns). Callers keep free cells free: the closing also bridges
+    the two walls of a narrow duct, whose free inside must stay open."""
+    if gap_cells <= 0:
+        return occupied
+    row = np.ones((1, gap_cells + 2), dtype=bool)
+    rows = ndimage.binary_closing(occupied, structure=row, border_value=0)
+    cols = ndimage.binary_closing(occupied, structure=row.T, border_value=0)
+    return occupied | rows | cols
 
 
 def open_unknown(

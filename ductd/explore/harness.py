@@ -7,8 +7,12 @@ One run (``run_exploration``):
 1. the map is a fresh ``OccupancyGrid`` in the map frame (origin = start pose, as the
    robot's own map); the robot's pose is exact;
 2. at every decision the explorer gets the grid and the pose; a ``Goal`` is planned on the
-   *map* (Dijkstra over free cells with clearance >= the robot's half width, away from
-   detected hazards, longer near walls) and the robot "teleports" along the path;
+   *map* (Dijkstra over free cells with clearance >= the robot's half width from occupied
+   cells, away from detected hazards, longer near walls) and the robot "teleports" along
+   the path (smoothed, heading along it); when new scans block the next metre of the path,
+   it is planned again from there, as the navigation would; a goal with ``yaw_rad`` ends
+   with a turn in place (scanning on the way round; turns in place are not checked for
+   contact: that is the controller's business);
 3. on the way, every ``fine_m`` (2 cm), the arm's sweep is tested against the world: a hole
    under it, a low bar (bottom below the body's top) over it, a bump taller than the robot
    can climb against it: the robot stops there, the hazard is reported

@@ -40,13 +40,17 @@ segments when they are close and joined by free cells) and:
 - drops stack entries whose branch has been mapped from elsewhere: the track passed
   through them, or the space beyond them is closed.
 
-**Beyond the paper, for completeness.** With no opening left in the window, before calling
-it a dead end, the explorer looks for a *local frontier* (free cells next to unknown ones,
-reachable, in the window): around a bend the laser has not yet seen into, the duct does
-not reach the window's edge. And when the stack is empty, a last *sweep* asks
-``frontier.nearest_frontier`` for any reachable frontier left in the whole map (the floor
-behind the start pose, which the laser never saw). Goals that fail, and goals the robot
-reached without the map changing, are blacklisted.
+**Beyond the paper, for completeness.** The window also shows *frontiers* (free cells
+beside open unknown space, reachable, inside the window): the mouth of a side branch the
+laser only grazed, the duct beyond a bend. They count as potential branches too (pushed
+after the openings, the nearest on top, so a mouth is looked into before the robot leaves
+it behind); one not on the way to an opening, alone, is the next goal. Frontier goals carry
+a heading (``Goal.yaw_rad``): look there. The very first decision turns the robot round (the
+laser never saw behind the start pose). When the stack is empty, a last *sweep* looks for
+a reachable frontier anywhere in the map (``frontier.frontier_targets``, cached, each
+target re-checked on a small window before use), with stricter rules against the gaps that
+grazing beams leave in walls. Goals that fail, and frontiers still there once the robot has
+stood at their goal and looked, are blacklisted.
 
 **Hazards** (a hole, a low bar, a tall bump found by the arm, a bumper contact) end the
 branch: a cut across the duct is written into every later window (``gridops.HazardCuts``),
@@ -66,6 +70,7 @@ from scipy import ndimage
 
 from ..slam.grid import FREE, OCCUPIED, UNKNOWN
 from . import gridops
+from .frontier import FrontierTarget, frontier_targets
 from .topology import Topology, measure_widths
 from .types import (
     ROBOT_WIDTH_M,
@@ -77,6 +82,7 @@ from .types import (
     check_hazard,
     check_map,
     check_pose,
+    whole_map,
     window_of,
 )
 
@@ -102,8 +108,10 @@ class MapEdgeConfig:
     link_max_m: float = 3.0  # successive decision poses closer than this join the track
     probe_m: float = 1.5  # how far beyond an opening "already mapped?" looks
     min_frontier_cells: int = 2
-    sweep_min_cells: int = 6  # (0.3 m) smaller ones are mostly gaps in grazed walls
-    sweep_open_cells: float = 3.0  # the sweep ignores unknown space within 0.15 m of a wall
+    sweep_min_cells: int = 6  # smaller ones are mostly gaps in grazed walls
+    sweep_open_cells: float = 2.0  # the sweep ignores unknown space within 0.1 m of a wall
+    sweep_wall_gap_cells: int = 4  # ... and gaps up to 0.2 m in a straight wall
+    on_the_way_m: float = 0.5  # a frontier this near the way to an opening is passed anyway
     look_back_first: bool = True  # first turn round at the start: the laser never saw behind
     converge_m: float = 0.10  # successive goals closer than this are "not moving"
     converge_steps: int = 3  # ... this many times in a row: a dead end
@@ -369,18 +377,38 @@ class Track:
         return segment_distances(pts[:, 0], pts[:, 1], self.array)
 
     def raster(self, tw: TrinaryWindow, radius_m: float) -> BoolArray:
-        """Cells of the window within ``radius_m`` of the track."""
+        """Cells of the window within ``radius_m`` of the track (to half a cell).
+
+        The nearby segments are sampled every half cell, their cells marked, and the marks
+        grown by a distance transform: no per-cell distance to every segment.
+        """
         x0, y0 = tw.origin_xy
         ny, nx = tw.shape
         res = tw.resolution_m
         segs = self.near(x0, y0, x0 + nx * res, y0 + ny * res, radius_m)
         if segs.shape[0] == 0:
             return np.zeros(tw.shape, dtype=bool)
-        xs, ys = gridops.cell_centres(tw)
-        gx, gy = np.meshgrid(xs, ys)
-        return np.asarray(
-            segment_distances(gx.ravel(), gy.ravel(), segs).reshape(tw.shape) <= radius_m
+        length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+        counts = np.maximum(np.ceil(length / (0.5 * res)).astype(np.int64), 1) + 1
+        seg = np.repeat(np.arange(segs.shape[0]), counts)
+        first = np.cumsum(counts) - counts
+        t = (np.arange(int(counts.sum())) - np.repeat(first, counts)) / np.maximum(
+            np.repeat(counts - 1, counts), 1
         )
+        px = segs[seg, 0] + t * (segs[seg, 2] - segs[seg, 0])
+        py = segs[seg, 1] + t * (segs[seg, 3] - segs[seg, 1])
+        ix = np.floor(px / res).astype(np.int64) - tw.ix0
+        iy = np.floor(py / res).astype(np.int64) - tw.iy0
+        ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        marks = np.zeros(tw.shape, dtype=bool)
+        marks[iy[ok], ix[ok]] = True
+        if not marks.any():  # the track passes just outside: exact distances, few cells
+            xs, ys = gridops.cell_centres(tw)
+            gx, gy = np.meshgrid(xs, ys)
+            d = segment_distances(gx.ravel(), gy.ravel(), segs).reshape(tw.shape)
+            return np.asarray(d <= radius_m)
+        dist = ndimage.distance_transform_edt(~marks) * res
+        return np.asarray(dist <= radius_m)
 
 
 # ---------------------------------------------------------------------------- the explorer
@@ -417,7 +445,8 @@ class MapEdgeExplorer:
         self._widths: list[float] = []
         self._pending_dead_end = False
         self._look: tuple[tuple[float, float], tuple[float, float]] | None = None
-        self._looked: tuple[float, float] | None = None
+        self.looked: list[tuple[float, float]] = []  # frontier goals reached and looked from
+        self._sweep_cache: list[FrontierTarget] = []
         self.counts: dict[str, int] = {
             "decisions": 0,
             "goals": 0,
@@ -433,12 +462,14 @@ class MapEdgeExplorer:
             "skipped_duplicate": 0,
             "frontier_goals": 0,
             "sweep_goals": 0,
+            "sweep_searches": 0,
             "failures": 0,
             "hazards": 0,
             "blacklisted": 0,
         }
         self.goals: list[Goal] = []
-        self.skips: list[tuple[tuple[float, float] | None, str]] = []  # openings not pushed
+        # the latest openings not pushed, and why (for tests and debugging)
+        self.skips: deque[tuple[tuple[float, float] | None, str]] = deque(maxlen=500)
         self.dead_ends: list[tuple[float, float, str]] = []
 
     # -- reports -----------------------------------------------------------------------
@@ -492,12 +523,11 @@ class MapEdgeExplorer:
             max_gap_cells=cfg.max_gap_cells,
         )
         self._extend_track(view, pose)
-        self._looked = None
         if self._look is not None:
             goal_xy, _ = self._look
             self._look = None
             if math.dist(goal_xy, pose[:2]) <= 0.15:
-                self._looked = goal_xy  # went there and looked: the same frontier is hopeless
+                self.looked.append(goal_xy)  # went there and looked
         visited = self.track.raster(tw, cfg.visited_radius_m)
         self._drop_visited_entries()
 
@@ -594,25 +624,8 @@ class MapEdgeExplorer:
                 self._look = (entry.xy, entry.aim)
             return self._goal(entry.xy, f"branch ({why})", entry.branch_id, entry.yaw)
         if self.config.final_sweep:
-            from .frontier import nearest_frontier  # the sweep shares the baseline's search
-
-            for _ in range(4):
-                target = nearest_frontier(
-                    source,
-                    pose,
-                    clearance_m=self.config.clearance_m,
-                    min_cells=self.config.sweep_min_cells,
-                    open_cells=self.config.sweep_open_cells,
-                    blacklist=self.blacklist,
-                    blacklist_radius_m=self.config.blacklist_radius_m,
-                    cuts=self.cuts,
-                )
-                if target is None:
-                    break
-                if self._looked is not None and math.dist(target.xy, self._looked) <= 0.2:
-                    self._blacklist(target.xy)  # looked from here already: still there
-                    self._blacklist(target.aim_xy)
-                    continue
+            target = self._sweep_target(source, pose)
+            if target is not None:
                 self.counts["sweep_goals"] += 1
                 self._look = (target.xy, target.aim_xy)
                 self._branch = self._new_branch()
@@ -621,6 +634,70 @@ class MapEdgeExplorer:
         return Complete(
             "branch stack empty" + (", no frontier left" if self.config.final_sweep else "")
         )
+
+    def _sweep_target(
+        self, source: MapSource, pose: tuple[float, float, float]
+    ) -> FrontierTarget | None:
+        """The next frontier of the whole map, from a cache refreshed when it runs dry.
+
+        A search of the whole map (``frontier.frontier_targets``) is the one costly step
+        of the explorer; its targets are kept, nearest first, and each is checked again on
+        a small window around it before it is used. The whole map is searched again only
+        when no cached target is left, so at most a few times per mission.
+        """
+        cfg = self.config
+        for refresh in (False, True):
+            if refresh:
+                self.counts["sweep_searches"] += 1
+                tw = self.cuts.apply(whole_map(source))
+                self._sweep_cache = frontier_targets(
+                    tw,
+                    pose[:2],
+                    clearance_m=cfg.clearance_m,
+                    min_cells=cfg.sweep_min_cells,
+                    open_cells=cfg.sweep_open_cells,
+                    wall_gap_cells=cfg.sweep_wall_gap_cells,
+                )
+            while self._sweep_cache:
+                # the nearest to where the robot is now (the costs are from the search's pose)
+                near = [math.dist(t.xy, pose[:2]) for t in self._sweep_cache]
+                target = self._sweep_cache.pop(int(np.argmin(near)))
+                if self._blacklisted(target.xy) or self._blacklisted(target.aim_xy):
+                    continue
+                if self._looked_from(target.xy):
+                    self._blacklist(target.xy)  # looked from there already: still there
+                    self._blacklist(target.aim_xy)
+                    continue
+                if self._still_frontier(source, target):
+                    return target
+        return None
+
+    def _still_frontier(self, source: MapSource, target: FrontierTarget) -> bool:
+        """Is there still a frontier next to the target's aim (on a small window)?"""
+        cfg = self.config
+        return self._frontier_near(
+            source,
+            target.aim_xy,
+            cfg.sweep_min_cells,
+            cfg.sweep_open_cells,
+            cfg.sweep_wall_gap_cells,
+        )
+
+    def _frontier_near(
+        self,
+        source: MapSource,
+        xy: tuple[float, float],
+        min_cells: int,
+        open_cells: float,
+        wall_gap_cells: int = 2,
+    ) -> bool:
+        """At least ``min_cells`` frontier cells within 0.6 m of the point."""
+        tw = self.cuts.apply(window_of(source, xy, 0.6))
+        free = tw.values == FREE
+        frontier = gridops.frontier_mask(
+            free, tw.values == UNKNOWN, tw.values == OCCUPIED, open_cells, wall_gap_cells
+        )
+        return int(frontier.sum()) >= min_cells
 
     def _push(
         self,
@@ -727,6 +804,10 @@ class MapEdgeExplorer:
     def _entry_state(self, source: MapSource, entry: StackEntry) -> str | None:
         """``visited`` (the track passed it), ``mapped`` (the space beyond is closed), or None."""
         cfg = self.config
+        if entry.aim is not None:  # a frontier seen inside a window: is it still there?
+            if self._frontier_near(source, entry.aim, cfg.min_frontier_cells, 2.0):
+                return None
+            return "mapped"
         if self.track.distance(np.array(entry.xy))[0] <= cfg.visited_radius_m:
             return "visited"
         probe = self.cuts.apply(window_of(source, entry.xy, cfg.probe_m))
@@ -746,6 +827,7 @@ class MapEdgeExplorer:
         last = np.array([self.track.segments[-1]])
         pts = np.array([e.xy for e in self.stack])
         near = segment_distances(pts[:, 0], pts[:, 1], last) <= self.config.visited_radius_m
+        near &= np.array([e.aim is None for e in self.stack])  # frontiers: checked at pop
         if near.any():
             self.counts["dropped_visited"] += int(near.sum())
             self.stack = [e for e, gone in zip(self.stack, near, strict=True) if not gone]
@@ -778,20 +860,31 @@ class MapEdgeExplorer:
             clearance=view.clearance,
             unknown=gridops.open_unknown(unknown, tw.values == OCCUPIED),
         )
-        ways = np.array(
-            [(pose[0], pose[1], gx, gy) for gx, gy in on_the_way_to], dtype=np.float64
-        ).reshape(-1, 4)
+        # the way to each opening, less its first 0.6 m: a frontier right beside the robot
+        # is not passed on the way, whatever the direction
+        ways_list = []
+        for gx, gy in on_the_way_to:
+            length = math.hypot(gx - pose[0], gy - pose[1])
+            if length > 0.6:
+                t = 0.6 / length
+                ways_list.append(
+                    (pose[0] + t * (gx - pose[0]), pose[1] + t * (gy - pose[1]), gx, gy)
+                )
+        ways = np.array(ways_list, dtype=np.float64).reshape(-1, 4)
         out = []
         for k in np.argsort(-found.costs, kind="stable"):  # the nearest last (on top)
             goal = gridops.to_xy(tw, *found.goal_cells[k])
             aim = gridops.to_xy(tw, *found.aim_cells[k])
             if self._blacklisted(goal) or self._blacklisted(aim):
                 continue
-            if self._looked is not None and math.dist(goal, self._looked) <= 0.2:
+            if self._looked_from(goal):
                 self._blacklist(goal)  # looked from here already and it is still there
                 self._blacklist(aim)
                 continue
-            if segment_distances(np.array([aim[0]]), np.array([aim[1]]), ways)[0] < 0.5:
+            if (
+                segment_distances(np.array([aim[0]]), np.array([aim[1]]), ways)[0]
+                < self.config.on_the_way_m
+            ):
                 continue
             yaw = math.atan2(aim[1] - goal[1], aim[0] - goal[0])
             here = math.dist(goal, pose[:2]) < cfg.converge_m
@@ -901,6 +994,12 @@ class MapEdgeExplorer:
         self.cuts.add(kind, x, y)  # oriented at the next decision (``HazardCuts.orient``)
         self._blacklist((x, y))
 
+    def _looked_from(self, xy: tuple[float, float]) -> bool:
+        if not self.looked:
+            return False
+        pts = np.asarray(self.looked)
+        return bool((np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]) <= 0.2).any())
+
     def _blacklist(self, xy: tuple[float, float]) -> None:
         self.counts["blacklisted"] += 1
         self.blacklist.append((float(xy[0]), float(xy[1])))
@@ -969,4 +1068,3 @@ def _closed(tw: TrinaryWindow, mask: BoolArray, seeds: BoolArray, min_frontier: 
     beside_unknown = region & ndimage.binary_dilation(unknown, structure=gridops.FOUR)
     away_from_walls = ~ndimage.binary_dilation(occupied, structure=gridops.EIGHT)
     return not (beside_unknown & away_from_walls).any()
-
