@@ -67,6 +67,7 @@ async def run_mission_async(
     robot: RobotConfig | None = None,
     sim: SimConfig | None = None,
     timeout_s: float = 4 * 3600.0,
+    record: bool = True,
 ) -> MissionFigures:
     robot = robot or load_robot_config(CONFIG_DIR / "robot.toml")
     sim = sim or SimConfig(fast_forward=True)
@@ -84,6 +85,7 @@ async def run_mission_async(
             mission=options,
             map_dir=out_dir,
             video_dir=out_dir / "video",
+            record_dir=out_dir / "recording" if record else None,
             profiler=profiler,
         )
     return write_mission_outputs(
