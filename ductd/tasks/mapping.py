@@ -36,7 +36,7 @@ from ..bus.session import Bus, Publisher, Subscription
 from ..fusion.estimator import PoseEstimator
 from ..slam.grid import OccupancyGrid
 from ..slam.mapio import SnapshotWriter, atomic_write_bytes, write_map
-from ..slam.pipeline import ScanOutcome, Slam, SlamConfig
+from ..slam.pipeline import ScanOutcome, Slam, SlamConfig, scan_points
 from ..slam.prior import EstimatorPrior
 from ..slam.replay import default_config, poses_text
 from ..slam.se2 import compose, transform_points
@@ -113,6 +113,15 @@ class MapKeeper:
             if end == count:
                 self.grid, self._next = self._next, None
                 self.rebuilds += 1
+
+    def add_scan(self, pose: FloatArray, points_xy: FloatArray, laser_pose: FloatArray) -> None:
+        """A scan between keyframes (robot-frame end points), once, at its corrected pose:
+        the live map then holds every scan, so the space the robot is about to drive
+        through is free as soon as it has been seen (a keyframe alone, one view, often
+        leaves it unknown). Rebuilds after loop closures use the keyframes only."""
+        origin = compose(pose, laser_pose)[:2]
+        ends = transform_points(pose, points_xy)
+        self.grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool))
 
     def _insert(self, grid: OccupancyGrid, first: int, end: int) -> None:
         """Keyframes ``first .. end`` into ``grid`` at their current poses."""
@@ -211,6 +220,12 @@ class MappingTask:
         self.state.counters["slam_loops"] += int(outcome.loop_closed)
         rebuilding = self.keeper.rebuilding
         self.keeper.update(outcome)
+        if not outcome.keyframe:
+            cfg = self.slam.config
+            points = scan_points(
+                ranges, scan_angles(scan), self.laser_pose, cfg.min_range_m, cfg.max_range_m
+            )
+            self.keeper.add_scan(outcome.pose, points, self.laser_pose)
         if self.keeper.rebuilding and not rebuilding and self.events is not None:
             self.events.emit(
                 "info", "mapping", f"loop closed: map moved {outcome.map_shift_m:.2f} m, rebuilding"

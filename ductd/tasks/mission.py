@@ -76,6 +76,7 @@ class MissionSettings:
     battery_check_s: float = 5.0
     cruise_speed_m_s: float = 0.08
     map_full_refresh_s: float = 30.0
+    goal_snap_m: float = 0.3  # a refused goal is moved at most this far to a safe cell
     settle_s: float = 1.5  # wait this long after the start for the first scans to map
 
 
@@ -442,10 +443,35 @@ class MissionTask:
 
     def _goal_to(self, now_s: float, x: float, y: float, yaw: float | None = None) -> None:
         reply = self.navigator.set_goal(x, y, yaw)
+        if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
+            # an explorer's goal at a wall (the mean of an opening beside a corner, the
+            # start pose after drift): the nearest cell the robot's centre may be on
+            reply = self.navigator.set_goal(near[0], near[1], yaw)
         self._goal = (x, y)
         self.record.goals += 1
         if not reply.accepted:
             self._apply(self.behaviour.handle(fsm.NavFailed(now_s, reply.reason)))
+
+    def _nearest_safe(self, x: float, y: float) -> tuple[float, float] | None:
+        """The nearest traversable cell of the global costmap within ``goal_snap_m``."""
+        costmap = self.navigator.global_map.costmap()
+        if costmap is None or not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        reach = math.ceil(self.settings.goal_snap_m / costmap.resolution_m)
+        rows, cols = costmap.cells_of(np.array([[x, y]]))
+        dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+        r, c = rows[0] + dr.ravel(), cols[0] + dc.ravel()
+        inside = costmap.inside(r, c)
+        r, c = r[inside], c[inside]
+        ok = costmap.traversable_mask()[r, c]
+        if not ok.any():
+            return None
+        centres = costmap.centres_of(r[ok], c[ok])
+        d = np.hypot(centres[:, 0] - x, centres[:, 1] - y)
+        best = int(np.argmin(d))
+        if d[best] > self.settings.goal_snap_m:
+            return None
+        return (float(centres[best, 0]), float(centres[best, 1]))
 
     def _at_home(self, pose: Pose) -> bool:
         return math.hypot(pose[0], pose[1]) <= 2.0 * self.settings.home_tolerance_m
