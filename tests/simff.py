@@ -108,7 +108,9 @@ def run_fast(
     sim = SimConfig.model_validate({"fast_forward": True, "world": world_path, **sim_settings})
     world = load_world(world_path)
     messages: dict[str, list[Any]] = {}
-    wanted = record if record is not None else [topics.SIM_POSE, topics.POSE, topics.ODOM]
+    wanted: list[topics.Topic[Any]] = (
+        record if record is not None else [topics.SIM_POSE, topics.POSE, topics.ODOM]
+    )
 
     async def main(folder: str) -> RunResult:
         clock = SimClock(fast_forward=True)

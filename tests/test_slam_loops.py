@@ -3,6 +3,7 @@ loop-closure work spread over scans (one step per scan) while a loop still close
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -54,7 +55,11 @@ def _loop_world(width_m: float = 0.4) -> np.ndarray:
     inner = rectangle(h, h, 6.0 - h, 4.0 - h)
     # the spur at y = 2 on the west side: the outer wall gets a gap, the spur two walls
     west = [[-h, -h, -h, 2.0 - h], [-h, 2.0 + h, -h, 4.0 + h]]
-    spur = [[-h, 2.0 - h, -1.5, 2.0 - h], [-h, 2.0 + h, -1.5, 2.0 + h], [-1.5, 2.0 - h, -1.5, 2.0 + h]]
+    spur = [
+        [-h, 2.0 - h, -1.5, 2.0 - h],
+        [-h, 2.0 + h, -1.5, 2.0 + h],
+        [-1.5, 2.0 - h, -1.5, 2.0 + h],
+    ]
     return np.array([s for s in outer if s[0] != -h or s[2] != -h] + west + spur + inner)
 
 
@@ -63,7 +68,7 @@ def _route(step_m: float = 0.05, turn_rad: float = 0.1) -> list[np.ndarray]:
     corners = [(0.0, 0.0), (6.0, 0.0), (6.0, 4.0), (0.0, 4.0), (0.0, 0.0), (6.0, 0.0)]
     poses: list[np.ndarray] = []
     heading = 0.0
-    for (x0, y0), (x1, y1) in zip(corners[:-1], corners[1:], strict=True):
+    for (x0, y0), (x1, y1) in itertools.pairwise(corners):
         target = math.atan2(y1 - y0, x1 - x0)
         while abs(math.remainder(target - heading, 2 * math.pi)) > 1e-9:
             delta = math.remainder(target - heading, 2 * math.pi)
@@ -84,9 +89,9 @@ def test_a_loop_closes_with_one_step_of_loop_work_per_scan(monkeypatch: pytest.M
     per_scan: list[dict[str, int]] = []
     verify, optimise = pipeline.Slam._verify_loop, PoseGraph.optimise
 
-    def counting_verify(self: Slam, candidate: int, current: int) -> object:
+    def counting_verify(self: Slam, *args: object) -> object:
         calls["verify"] += 1
-        return verify(self, candidate, current)
+        return verify(self, *args)  # type: ignore[arg-type]
 
     def counting_optimise(self: PoseGraph, *args: object, **kwargs: object) -> object:
         calls["optimise"] += 1

@@ -109,7 +109,9 @@ def test_empty_field_keeps_the_prior() -> None:
     assert result.score == 0.0
 
 
-def _noisy_field(segments: np.ndarray, poses: list[np.ndarray], rng: np.random.Generator) -> DistanceField:
+def _noisy_field(
+    segments: np.ndarray, poses: list[np.ndarray], rng: np.random.Generator
+) -> DistanceField:
     grid = OccupancyGrid()
     for pose in poses:
         pts = transform_points(pose, points(scan(segments, pose, noise_m=0.01, rng=rng)))
@@ -160,7 +162,7 @@ def test_an_unmapped_end_wall_does_not_pin_the_pose_along_the_duct() -> None:
     land on mapped free space or the walls' ends, not on a wall facing them: no
     along-axis information (that would be a false loop closure)."""
     end = np.array([[-0.35, -0.15, -0.35, 0.15]])
-    segs = np.vstack([corridor(width_m=0.30, centre_y_m=0.0) + [0.0, 0.0, 0.0, 0.0], end])
+    segs = np.vstack([corridor(width_m=0.30, centre_y_m=0.0), end])
     segs[:2, 0] = -0.35  # the side walls start at the end wall
     rng = np.random.default_rng(9)
     field = _noisy_field(segs, [np.array([x, 0.0, 0.0]) for x in (0.0, 0.5, 1.0, 1.5)], rng)

@@ -27,7 +27,9 @@ are computed first, and a measurement whose NIS exceeds the chi-square gate is r
 and counted (``UpdateResult`` tells the caller either way). After
 ``pose_force_after`` consecutive gated scan matches the filter, not the matcher, is taken
 to have diverged: the next match is applied with the pose covariance widened by the
-disagreement (counted as forced). filterpy's
+disagreement (counted as forced). A scan match may come with *fixed* directions (along a
+featureless duct): its update then cannot move the pose along them at all, even through
+the state's correlations (the gain projected off them, the covariance in Joseph form). filterpy's
 ``ExtendedKalmanFilter.update`` does the accepted updates (Joseph form, a wrapping
 ``residual`` for the heading); the prediction is filterpy's ``predict`` with the
 nonlinear motion model in ``predict_x``.

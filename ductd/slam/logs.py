@@ -24,11 +24,15 @@ ticks * 180 / 2000), fields 24..705 the 682 URG-04LX ranges in mm (0 = no return
 URG-04LX measures steps 44..725 of 1024 per turn, step 384 straight ahead. Wheel radius
 77 mm, half axle 165 mm, laser 145 mm ahead of the axle; odometry is integrated here.
 
-Measured on ``mines-exp2.dat`` (scan-to-scan matches against the odometry): the robot
+Measured on ``mines-exp2.dat`` (the SLAM trajectory against the odometry): the robot
 moves and turns twice as far as the textbook differential drive gives for those
-figures, consistently in translation and rotation; the wheel distances are therefore
-scaled by ``MINES_ODOMETRY_SCALE`` = 2, which reproduces the formulas of the BreezySLAM
-rover these logs come with (distance = r (a_l + a_r), turn = r (a_r - a_l) / half axle).
+figures (wheel distance = ticks x pi / 2000 x 0.077 m, turn = (right - left) / 0.33 m),
+consistently in translation and rotation; the wheel distances are therefore scaled by
+``MINES_ODOMETRY_SCALE`` = 2, which reproduces the formulas of the BreezySLAM rover these
+logs come with (distance = r (a_l + a_r), turn = r (a_r - a_l) / half axle). With the
+textbook scale the scan matcher finds 1.7 times the odometry's travel per scan and the
+map does not close; with 2, the SLAM path is 1.005 times the odometry's and the total
+turn 0.98 times.
 """
 
 from __future__ import annotations

@@ -37,6 +37,7 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp's 0600 would hide the map from other users
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()

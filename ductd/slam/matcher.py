@@ -1,24 +1,35 @@
-"""Scan-to-local-map matching on a distance field, with a covariance from its curvature.
+"""Scan-to-local-map matching on a distance field, with the scan's own information.
 
 The local map is a window of the occupancy grid turned into a *distance field*: for each
 cell, the distance (m) to the nearest occupied cell (``scipy.ndimage`` Euclidean distance
 transform), truncated at ``max_distance_m``. Matching minimises
 
-    sum_i  rho( d(T(xi) p_i)^2 / sigma^2 )  +  (xi - xi_pred)^T P^-1 (xi - xi_pred)
+    sum_i  rho( d(T(xi) p_i)^2 / sigma^2 )  +  (xi - xi_pred)^T P'^-1 (xi - xi_pred)
 
 over the pose ``xi = (x, y, theta)`` with Gauss-Newton: ``d`` is read with bilinear
-interpolation (value and gradient), ``rho`` is a Huber kernel, and the prior ``P`` is the
-motion prediction's covariance. The gradient of a distance field has unit length near a
-wall and points away from it, so ``J^T J`` is the point-to-line information of the scan:
-in a straight featureless duct every gradient is perpendicular to the axis, the axis
-column of ``J`` vanishes and the returned covariance (from the scan term alone, so a
-filter can fuse it with the same prior without counting it twice) is huge along it.
+interpolation (value and gradient), ``rho`` is a Huber kernel, and ``P'`` is the motion
+prediction's covariance widened by ``prior_floor_*``, so the result says what the scan
+says (a filter fuses it with the same prediction: counted once, not twice).
+
+The information of a match comes from the scan's own surface normals (a line fitted to
+each point's neighbours along the scan, ``scan_normals``), counted only for the points
+that landed on a mapped wall facing them (``_facing_walls``: not along a wall, not on
+the end of a mapped wall, not in a corner). Its directions holding fewer than
+``min_constraint_points`` ideal points are *free* (``constrained_basis``): along a
+featureless duct, the translation along its walls. Gauss-Newton moves the pose only in
+the constrained directions, the pose stays the prediction's along the free ones, the
+returned covariance is ``max_variance`` along them and the returned information zero.
+Noise matters here: 1 cm of range noise on beams millimetres apart would turn
+two-point tangents anywhere, and the sum of those tilts is information along the duct
+that is not there (a false loop closure, a filter sure of a position it does not know).
 
 A correlative search (Olson 2009: every pose of a grid of poses scored at once against a
 smoothed likelihood ``exp(-d^2 / 2 s^2)``, first on a coarse max-pooled copy, then at full
 resolution around the best coarse cells) gives the seed when the prediction is poor, as
-for loop closure. Both are vectorised over points and over translations; the only Python
-loops run over candidate angles and iterations.
+for loop closure, and the covariance of its response around the best pose: a ridge of
+equally good poses along a duct spreads it along the duct. Both are vectorised over
+points and over translations; the only Python loops run over candidate angles and
+iterations.
 """
 
 from __future__ import annotations
@@ -57,6 +68,10 @@ class MatcherConfig:
     prior_floor_rad: float = 0.10
     # surface normals: a line fitted to each point's scan neighbours within this radius
     normal_radius_m: float = 0.15
+    # sparse points: this many gaps to a neighbour (0: off). Helps a SICK's sparse far
+    # points (MIT CSAIL); on the URG's shorter, denser scans it loses closures (Mines)
+    normal_spacing_radius: float = 0.0
+    normal_max_radius_m: float = 1.0
     normal_max_neighbours: int = 48  # on each side, in scan order
     normal_min_points: int = 5
     normal_max_thickness: float = 0.25  # sd across / sd along the fitted line, at most
@@ -138,6 +153,25 @@ class DistanceField:
             inside,
         )
 
+    def values(self, xy: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """Distance (bilinear) at points ``(n, 2)`` and the ``lookup`` mask, no gradient."""
+        res = self.resolution_m
+        gx = (xy[:, 0] - self.origin_xy[0]) / res - 0.5
+        gy = (xy[:, 1] - self.origin_xy[1]) / res - 0.5
+        ix = np.floor(gx)
+        iy = np.floor(gy)
+        fx = gx - ix
+        fy = gy - iy
+        inside = (ix >= 0) & (iy >= 0) & (ix < self._nx - 1) & (iy < self._ny - 1)
+        idx = np.where(inside, iy * self._nx + ix, 0).astype(np.intp)
+        inside &= self._known_flat[idx + np.where(fx > 0.5, 1, 0) + np.where(fy > 0.5, self._nx, 0)]
+        v00 = self._flat[idx]
+        v10 = self._flat[idx + 1]
+        bottom = v00 + (v10 - v00) * fx
+        v01 = self._flat[idx + self._nx]
+        top = v01 + (self._flat[idx + self._nx + 1] - v01) * fx
+        return np.asarray(bottom + (top - bottom) * fy, dtype=np.float64), inside
+
     def nearest(self, xy: FloatArray) -> FloatArray:
         """Distance at the cell holding each point (no interpolation); far outside the field."""
         ix = np.floor((xy[..., 0] - self.origin_xy[0]) / self.resolution_m).astype(np.intp)
@@ -177,14 +211,19 @@ def match_scan(
     prior_info = np.linalg.inv(prior_cov + floor)
     normals = scan_normals(pts, cfg)
     unit_info = 1.0 / (cfg.sigma_m**2 * cfg.correlation)  # one point, on a wall facing it
-    near = _facing_walls(field, pts, prior, normals, field.max_distance_m, cfg)
-    seen = normals * near[:, None]
+    # the directions to refine: those of the points near a mapped wall at the prior (a
+    # few may be wrong, e.g. at the end of a mapped wall: the final check takes back
+    # whatever the iterations moved along a direction that turns out free)
+    linearised = _linearise(field, pts, prior, cfg)
+    seen = normals * (linearised[2] > 0.0)[:, None]
     basis = constrained_basis(_normal_information(seen, pts, prior, unit_info), unit_info, cfg)
     pose = prior.copy()
     iterations = 0
     if basis.shape[1]:
-        for iterations in range(1, cfg.iterations + 1):  # noqa: B007 (used after the loop)
-            residual, jac, weight = _linearise(field, pts, pose, cfg)
+        for iterations in range(1, cfg.iterations + 1):
+            if iterations > 1:
+                linearised = _linearise(field, pts, pose, cfg)
+            residual, jac, weight = linearised
             info_scan = (jac * weight[:, None]).T @ jac * unit_info
             grad_scan = (jac * weight[:, None]).T @ residual * unit_info
             offset = pose - prior
@@ -227,27 +266,30 @@ def _facing_walls(
     gets away from the walls by at least ``normal_min_alignment`` of the step, and a
     step of half that along the tangent, either way, stays as close to one. Not so for a
     point matched along a wall, onto the end of a mapped wall or into a corner."""
+    out = np.zeros(pts.shape[0], dtype=np.bool_)
+    has_normal = np.flatnonzero(np.any(normals != 0.0, axis=1))
+    if has_normal.size == 0:
+        return out
     c, s = math.cos(pose[2]), math.sin(pose[2])
+    p, n = pts[has_normal], normals[has_normal]
     world = np.column_stack(
-        [pose[0] + c * pts[:, 0] - s * pts[:, 1], pose[1] + s * pts[:, 0] + c * pts[:, 1]]
+        [pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]]
     )
-    dist, _, _, inside = field.lookup(world)
-    normal = np.column_stack(
-        [c * normals[:, 0] - s * normals[:, 1], s * normals[:, 0] + c * normals[:, 1]]
-    )
+    normal = np.column_stack([c * n[:, 0] - s * n[:, 1], s * n[:, 0] + c * n[:, 1]])
     tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
     probe = cfg.normal_probe_m
-
-    def distance_at(offset: FloatArray) -> FloatArray:
-        return field.lookup(world + offset)[0]
-
-    rise = np.maximum(distance_at(probe * normal), distance_at(-probe * normal)) - dist
-    along = np.maximum(distance_at(0.5 * probe * tangent), distance_at(-0.5 * probe * tangent))
-    has_normal = np.any(normals != 0.0, axis=1)
-    close = dist < min(max_distance_m, 0.999 * field.max_distance_m)
+    # the point itself, then along the normal both ways, then along the tangent: one lookup
+    offsets = (0.0, probe, -probe, 0.5 * probe, -0.5 * probe)
+    steps = [world + k * (normal if i < 3 else tangent) for i, k in enumerate(offsets)]
+    values, inside = field.values(np.vstack(steps))
+    d = values.reshape(5, -1)
+    rise = np.maximum(d[1], d[2]) - d[0]
+    along = np.maximum(d[3], d[4]) - d[0]
+    close = d[0] < min(max_distance_m, 0.999 * field.max_distance_m)
     facing = rise >= cfg.normal_min_alignment * probe
-    continues = along - dist <= 0.5 * (1.0 - cfg.normal_min_alignment) * probe
-    return np.asarray(inside & close & facing & continues & has_normal, dtype=np.bool_)
+    continues = along <= 0.5 * (1.0 - cfg.normal_min_alignment) * probe
+    out[has_normal] = inside[: world.shape[0]] & close & facing & continues
+    return out
 
 
 def _keep_along(
@@ -287,19 +329,25 @@ def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
     """Unit surface normals (n, 2) in the robot frame; ``(0, 0)`` where there is none.
 
     Each point's normal is that of a line fitted (principal axes of the scatter) to its
-    scan-order neighbours within ``normal_radius_m``: every consecutive neighbour out to
-    the farthest one within the radius, found by bisection over the offset on each side.
-    Points with too few neighbours, or a scatter too thick for a line (a corner, clutter),
-    get no normal. A wide fit matters: neighbouring beams of a wall close to the laser are
-    a few millimetres apart, and their range noise would turn the normal of a two-point
-    tangent anywhere, inventing information along a featureless duct.
+    scan-order neighbours within a radius: every consecutive neighbour out to the
+    farthest one within it, found by bisection over the offset on each side. The radius
+    is ``normal_radius_m``, or ``normal_spacing_radius`` times the gap to the nearer scan
+    neighbour where the points are sparser (far away, at grazing incidence), at most
+    ``normal_max_radius_m``. Points with too few neighbours, or a scatter too thick for
+    a line (a corner, clutter), get no normal. A wide fit matters: neighbouring beams of
+    a wall close to the laser are a few millimetres apart, and their range noise would
+    turn the normal of a two-point tangent anywhere, inventing information along a
+    featureless duct.
     """
     n = pts.shape[0]
     out = np.zeros((n, 2))
     if n < cfg.normal_min_points:
         return out
     index = np.arange(n)
-    r2 = cfg.normal_radius_m**2
+    step = np.hypot(*np.diff(pts, axis=0).T)
+    gap = np.minimum(np.append(step, np.inf), np.insert(step, 0, np.inf))
+    radius = np.clip(cfg.normal_spacing_radius * gap, cfg.normal_radius_m, cfg.normal_max_radius_m)
+    r2 = radius**2
     reach = []
     for sign, room in ((-1, index), (1, n - 1 - index)):
         lo = np.zeros(n, dtype=np.intp)

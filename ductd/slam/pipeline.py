@@ -14,10 +14,21 @@ For each scan:
 5. at a keyframe, keyframes within ``loop_radius_m`` of it but more than
    ``loop_min_travel_m`` back along the trajectory are loop candidates; each is checked
    by a correlative search plus a refinement against a map built from the candidate's
-   neighbouring keyframes, and accepted only with a high score and a small covariance
-   in every direction. An accepted closure triggers optimisation, pruning of closures
-   the optimised graph disagrees with, and a rebuild of the local grid from the
-   corrected keyframes.
+   neighbouring keyframes, and accepted with a high score when it pins the heading and
+   at least one translation (``loop_min_rank``). Its information is the refinement's
+   (zero along a direction the scan leaves free) minus every translation along which
+   the search's response spreads wider than ``loop_max_search_sd_m`` (the ridge of a
+   featureless duct): a closure along a duct constrains only across it and the heading,
+   so a wrong position along it cannot fold the map. Accepted closures trigger an
+   optimisation (of a copy of the graph), pruning of closures the optimised graph
+   disagrees with, and, when the keyframes near the robot moved, a rebuild of the
+   local grid from the corrected keyframes; then the correction is applied (keyframes
+   added meanwhile follow the newest optimised one rigidly) and the prior reset.
+
+The loop-closure work is done in steps, ``loop_steps_per_scan`` per scan (one in the
+daemon: a scan never waits for more than one of them; all at once in offline replays):
+a candidate's submap, its search, the optimisation, ``loop_rebuild_keyframes_per_scan``
+keyframes of the local grid's rebuild.
 
 The local grid forgets tiles far from the robot (``local_keep_m``), so its size and the
 matching cost stay bounded; the full map is built from all keyframes at their corrected
@@ -35,7 +46,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from .grid import GridConfig, GridWindow, OccupancyGrid
+from .grid import GridConfig, OccupancyGrid
 from .matcher import (
     DistanceField,
     MatcherConfig,
@@ -168,10 +179,14 @@ class SlamConfig:
     loop_max_sd_m: float = 0.05
     loop_max_sd_rad: float = 0.03
     loop_max_search_sd_m: float = 0.10  # wider spread of the search's scores: ambiguous
+    # 2: a closure may leave one translation free (along a featureless duct: it then
+    # constrains across it and the heading); 3: only closures constrained every way
+    loop_min_rank: int = 2
     loop_prune_chi2: float = 30.0
     loop_information_scale: float = 1.0
     # bounded work per scan: the loop-closure steps (verify one candidate, optimise, part
     # of the local grid's rebuild) run one per scan, so a scan never waits for them all
+    loop_steps_per_scan: int = 1  # offline replays take them all at once
     loop_rebuild_keyframes_per_scan: int = 12
     # a correction moving the keyframes near the robot less than this (m, a turn counted
     # at loop_shift_lever_m) is applied without rebuilding the local grid
@@ -241,6 +256,7 @@ class Slam:
         self._travel_m = 0.0
         self._last_pose: FloatArray | None = None
         self._loop_queue: collections.deque[tuple[int, int]] = collections.deque()
+        self._loop_submap: tuple[int, int, DistanceField] | None = None  # searched next
         self._loop_edges_added = False
         self._pending: _PendingCorrection | None = None
 
@@ -278,7 +294,7 @@ class Slam:
         else:
             kf = len(self.keyframes) - 1
             self._record_scan(stamp_s, kf, between(self.graph.pose(kf), pose))
-        shift = self._loop_step(is_keyframe)
+        shift = self._loop_work(is_keyframe)
         loop_closed = shift is not None
         if loop_closed:
             pose = self._pose_of_scan(len(self._stamps) - 1)
@@ -299,7 +315,7 @@ class Slam:
             or moved > cfg.field_refresh_m
         ):
             half = cfg.max_range_m + cfg.field_refresh_m + cfg.field_margin_m
-            window = mapped_window(self.local, around[:2], half)
+            window = self.local.window_around(around[:2], half)
             self._field = DistanceField.from_window(window, cfg.matcher)
             self._field_centre = around[:2].copy()
             self._scans_since_field = 0
@@ -371,39 +387,63 @@ class Slam:
 
     # -- loop closure ------------------------------------------------------------------
 
-    def _loop_step(self, is_keyframe: bool) -> float | None:
-        """One step of loop-closure work; the map shift when a correction was applied.
+    def _loop_work(self, is_keyframe: bool) -> float | None:
+        """Up to ``loop_steps_per_scan`` steps of loop-closure work (``_loop_step``);
+        the largest map shift of the corrections applied, ``None`` without any."""
+        shift: float | None = None
+        queue_new = is_keyframe
+        for _ in range(self.config.loop_steps_per_scan):
+            worked, moved = self._loop_step(queue_new)
+            queue_new = False
+            if moved is not None:
+                shift = moved if shift is None else max(shift, moved)
+            if not worked:
+                break
+        return shift
+
+    def _loop_step(self, queue_new: bool) -> tuple[bool, float | None]:
+        """One step of loop-closure work: whether there was any, and the map shift when
+        a correction was applied.
 
         In order of priority: a pending correction's local grid gets the next keyframes
         (applied once complete); a queued candidate is verified; verified closures are
-        optimised; at every ``loop_every_keyframes``-th keyframe, new candidates are
-        queued and the first verified.
+        optimised; with ``queue_new`` at every ``loop_every_keyframes``-th keyframe, new
+        candidates are queued and the first verified.
         """
         cfg = self.config
         if self._pending is not None:
-            return self._continue_rebuild()
-        if self._loop_queue:
+            return True, self._continue_rebuild()
+        if self._loop_queue or self._loop_submap is not None:
             self._verify_next()
-            return None
+            return True, None
         if self._loop_edges_added:
             self._loop_edges_added = False
-            return self._optimise()
+            return True, self._optimise()
         current = len(self.keyframes) - 1
-        if is_keyframe and current % cfg.loop_every_keyframes == 0:
+        if queue_new and current % cfg.loop_every_keyframes == 0:
             self._loop_queue.extend((c, current) for c in self._loop_candidates(current))
             if self._loop_queue:
                 self._verify_next()
-        return None
+                return True, None
+        return False, None
 
     def _verify_next(self) -> None:
+        """The next half of a candidate's verification: its submap, or its search."""
+        if self._loop_submap is not None:
+            candidate, current, local_field = self._loop_submap
+            self._loop_submap = None
+            edge = self._verify_loop(candidate, current, local_field)
+            if edge is not None:
+                z, info = edge
+                self.graph.add_edge(candidate, current, z, info, LOOP)
+                self.stats.loops_accepted += 1
+                self._loop_edges_added = True
+            return
         candidate, current = self._loop_queue.popleft()
         self.stats.loop_candidates += 1
-        edge = self._verify_loop(candidate, current)
-        if edge is not None:
-            z, info = edge
-            self.graph.add_edge(candidate, current, z, info, LOOP)
-            self.stats.loops_accepted += 1
-            self._loop_edges_added = True
+        submap_field = self._loop_field(candidate, current)
+        if submap_field is not None:
+            self._loop_submap = (candidate, current, submap_field)
 
     def _optimise(self) -> float | None:
         """Optimise a copy of the graph; apply it now if it hardly moves the keyframes
@@ -478,7 +518,9 @@ class Slam:
                 break
         return chosen
 
-    def _verify_loop(self, candidate: int, current: int) -> tuple[FloatArray, FloatArray] | None:
+    def _loop_field(self, candidate: int, current: int) -> DistanceField | None:
+        """The distance field of a submap of the keyframes around ``candidate`` (those
+        at least half ``loop_min_travel_m`` of travel before ``current``)."""
         cfg = self.config
         travel_now = self.keyframes[current].travel_m
         lo = max(0, candidate - cfg.loop_submap_keyframes)
@@ -496,9 +538,16 @@ class Slam:
             self._insert(submap, self.graph.pose(k), kf.points_xy.astype(np.float64), kf.laser_pose)
         guess = self.graph.pose(current)
         half = cfg.max_range_m + cfg.loop_search.half_xy_m + cfg.field_margin_m
-        local_field = DistanceField.from_window(mapped_window(submap, guess[:2], half), cfg.matcher)
-        if not local_field.wall_count:
-            return None
+        local_field = DistanceField.from_window(submap.window_around(guess[:2], half), cfg.matcher)
+        return local_field if local_field.wall_count else None
+
+    def _verify_loop(
+        self, candidate: int, current: int, local_field: DistanceField
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """The loop edge ``candidate -> current`` from a search of ``current``'s scan in
+        ``local_field`` (``_loop_field``), or ``None`` when the match does not hold."""
+        cfg = self.config
+        guess = self.graph.pose(current)
         points = self.keyframes[current].points_xy.astype(np.float64)
         found = correlative_search(local_field, points, guess, cfg.loop_search)
         refined = match_scan(local_field, points, found.pose, np.diag([1.0, 1.0, 0.3]), cfg.matcher)
@@ -508,7 +557,7 @@ class Slam:
         ):
             return None
         info = loop_information(refined.information, found.covariance, cfg.loop_max_search_sd_m)
-        if not well_constrained(info, cfg.loop_max_sd_m, cfg.loop_max_sd_rad):
+        if not well_constrained(info, cfg.loop_max_sd_m, cfg.loop_max_sd_rad, cfg.loop_min_rank):
             return None
         z = between(self.graph.pose(candidate), refined.pose)
         # the edge's error is expressed in the frame of the measured pose
@@ -520,7 +569,7 @@ class Slam:
     def finish(self) -> None:
         """The loop-closure work still queued, then a last optimisation (no-op without
         loop closures)."""
-        while self._loop_queue:
+        while self._loop_queue or self._loop_submap is not None:
             self._verify_next()
         if self._pending is not None:
             self.graph.set_poses(self._pending.poses)
@@ -539,20 +588,6 @@ class Slam:
             points = kf.points_xy.astype(np.float64)
             self._insert(grid, poses[kf.node], points, kf.laser_pose, weight)
         return grid
-
-
-def mapped_window(grid: OccupancyGrid, centre_xy: FloatArray, half_m: float) -> GridWindow:
-    """The square window of ``grid`` around ``centre_xy``, cropped to the grid's tiles
-    (a duct's map is a ribbon: most of the square would be never-seen cells)."""
-    res = grid.resolution_m
-    half = math.ceil(half_m / res)
-    cx, cy = math.floor(centre_xy[0] / res), math.floor(centre_xy[1] / res)
-    bx0, by0, bx1, by1 = grid.bounds_cells()
-    ix0, iy0 = max(cx - half, bx0), max(cy - half, by0)
-    ix1, iy1 = min(cx + half + 1, bx1), min(cy + half + 1, by1)
-    if ix1 <= ix0 or iy1 <= iy0:
-        return grid.window(cx, cy, 1, 1)
-    return grid.window(ix0, iy0, ix1 - ix0, iy1 - iy0)
 
 
 def pose_shift(before: FloatArray, after: FloatArray, lever_m: float) -> FloatArray:
@@ -577,13 +612,16 @@ def loop_information(
     return np.asarray(0.5 * (info + info.T), dtype=np.float64)
 
 
-def well_constrained(information: FloatArray, max_sd_m: float, max_sd_rad: float) -> bool:
-    """True when ``information`` pins the heading and at least one translation: its
-    pseudo-inverse's heading sd and the sd of its best translation within bounds (a
-    closure along a featureless duct constrains only across it and the heading)."""
+def well_constrained(
+    information: FloatArray, max_sd_m: float, max_sd_rad: float, min_rank: int = 2
+) -> bool:
+    """True when ``information`` pins the heading and at least one translation (and has
+    at least ``min_rank`` constrained directions): its pseudo-inverse's heading sd and the
+    sd of its best translation within bounds (a closure along a featureless duct
+    constrains only across it and the heading)."""
     eigval, eigvec = np.linalg.eigh(0.5 * (information + information.T))
     keep = eigval > 1e-9 * max(float(eigval.max()), 1e-300)
-    if keep.sum() < 2:
+    if keep.sum() < max(2, min_rank):
         return False
     cov = (eigvec[:, keep] / eigval[keep]) @ eigvec[:, keep].T
     translation = np.linalg.eigvalsh(cov[:2, :2])

@@ -28,6 +28,8 @@ from .pipeline import OdometryPrior, Slam, SlamConfig, SlamStats
 FloatArray = npt.NDArray[np.float64]
 
 PROGRESS_EVERY_SCANS = 200
+#: Loop-closure steps a replayed scan may take (``SlamConfig.loop_steps_per_scan``).
+REPLAY_LOOP_STEPS = 10_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +52,7 @@ def default_config(log_format: str, resolution_m: float = 0.05) -> SlamConfig:
     if log_format == "carmen":
         return SlamConfig(
             grid=grid,
+            matcher=MatcherConfig(normal_spacing_radius=2.5),  # 0.5 deg beams out to 15 m
             max_range_m=15.0,
             loop_every_keyframes=5,
             loop_min_score=0.7,
@@ -85,7 +88,10 @@ def replay_log(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     fmt = detect_format(log_path)
-    cfg = config or default_config(fmt, resolution_m)
+    # offline, nothing waits for a scan: all its loop-closure work is done with it
+    cfg = config or dataclasses.replace(
+        default_config(fmt, resolution_m), loop_steps_per_scan=REPLAY_LOOP_STEPS
+    )
     if config is not None and config.grid.resolution_m != resolution_m:
         cfg = dataclasses.replace(
             config, grid=dataclasses.replace(config.grid, resolution_m=resolution_m)
