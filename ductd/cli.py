@@ -41,6 +41,7 @@ from .profile import TaskProfiler, profile_json
 from .record import RecordingError
 from .report import commands as report_commands
 from .slam import commands as slam_commands
+from .tasks.mission import MissionSettings
 from .tasks.state import DaemonState
 
 log = logging.getLogger("ductd")
@@ -89,6 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run the daemon on the robot's hardware")
     _add_config_args(run)
+    run.add_argument(
+        "--autostart",
+        action="store_true",
+        help="start the mission at once (default: wait for cmd/start, e.g. ductctl start)",
+    )
     run.add_argument(
         "--run-dir",
         type=Path,
@@ -320,6 +326,10 @@ def _run(args: argparse.Namespace) -> int:
             progress=None if args.quiet else print_progress,
             video_dir=resolve(args.config, robot.video.dir),
             record_dir=run_dir / "recording",
+            map_dir=run_dir,
+            mission=MissionOptions(
+                settings=MissionSettings(auto_start=args.autostart, end_when_done=False)
+            ),
         )
     )
     print(f"ductd: {result.outcome} after {result.sim_time_s:.1f} s", flush=True)

@@ -83,10 +83,9 @@ async def run_daemon(
 ) -> RunResult:
     """Run until ``shutdown`` is set (or ``duration_s`` seconds of the clock have passed).
 
-    ``mapping`` runs SLAM in the daemon, its scan matches correcting the fused pose (not
-    yet the default: along a featureless duct it still accepts false loop closures, see
-    ``benchmarks/bench_straight_duct.py``); with ``map_dir`` it writes map snapshots there
-    and the final map at the end. ``interlock`` false leaves the safety interlock out of the
+    ``mapping`` runs SLAM in the daemon, its scan matches correcting the fused pose (always
+    on with a mission); with ``map_dir`` it writes map snapshots there and the final map
+    at the end. ``interlock`` false leaves the safety interlock out of the
     motor path: only for tests of the simulator's own collisions and falls. ``profiler``
     (a new one by default) counts every task's processor time and wake-ups; the status
     message carries the last few seconds of it (``ductctl status --cpu``). ``mission``

@@ -36,7 +36,7 @@ from ..bus.session import Bus, Publisher, Subscription
 from ..fusion.estimator import PoseEstimator
 from ..slam.grid import OccupancyGrid
 from ..slam.mapio import SnapshotWriter, atomic_write_bytes, write_map
-from ..slam.pipeline import ScanOutcome, Slam, SlamConfig, scan_points
+from ..slam.pipeline import ScanOutcome, Slam, SlamConfig
 from ..slam.prior import EstimatorPrior
 from ..slam.replay import default_config, poses_text
 from ..slam.se2 import compose, transform_points
@@ -44,6 +44,9 @@ from .state import DaemonState, EventLog
 
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
+
+#: How far a beam with no return clears the live map (see ``MapKeeper.add_scan``).
+NO_RETURN_CLEAR_M = 3.0
 
 #: Scans are not mapped while the fused pose is farther than this from the start.
 MAX_EXTENT_M = 5_000.0
@@ -114,14 +117,35 @@ class MapKeeper:
                 self.grid, self._next = self._next, None
                 self.rebuilds += 1
 
-    def add_scan(self, pose: FloatArray, points_xy: FloatArray, laser_pose: FloatArray) -> None:
-        """A scan between keyframes (robot-frame end points), once, at its corrected pose:
-        the live map then holds every scan, so the space the robot is about to drive
-        through is free as soon as it has been seen (a keyframe alone, one view, often
-        leaves it unknown). Rebuilds after loop closures use the keyframes only."""
+    def add_scan(
+        self,
+        pose: FloatArray,
+        ranges_m: FloatArray,
+        angles_rad: FloatArray,
+        laser_pose: FloatArray,
+        *,
+        no_return_clear_m: float = NO_RETURN_CLEAR_M,
+    ) -> None:
+        """A scan between keyframes, once, at its corrected pose: the live map then holds
+        every scan, so the space the robot is about to drive through is free as soon as
+        it has been seen (a keyframe alone, one view, often leaves it unknown). A beam
+        with no return clears ``no_return_clear_m`` along it (no hit): straight down a
+        long duct nothing is in range, yet the centre of the duct ahead is open; the
+        walls, hit by many beams, outweigh a specular miss. Rebuilds after loop closures
+        and the final map use the keyframes only."""
+        cfg = self.slam.config
+        r = np.asarray(ranges_m, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            hit = np.isfinite(r) & (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
+            missing = ~np.isfinite(r) | (r > cfg.max_range_m)
+        use = hit | missing
+        reach = np.where(hit, r, no_return_clear_m)[use]
+        a = np.asarray(angles_rad, dtype=np.float64)[use] + laser_pose[2]
+        local = np.column_stack(
+            [laser_pose[0] + reach * np.cos(a), laser_pose[1] + reach * np.sin(a)]
+        )
         origin = compose(pose, laser_pose)[:2]
-        ends = transform_points(pose, points_xy)
-        self.grid.insert_scan(origin, ends, np.ones(ends.shape[0], dtype=bool))
+        self.grid.insert_scan(origin, transform_points(pose, local), hit[use])
 
     def _insert(self, grid: OccupancyGrid, first: int, end: int) -> None:
         """Keyframes ``first .. end`` into ``grid`` at their current poses."""
@@ -221,11 +245,7 @@ class MappingTask:
         rebuilding = self.keeper.rebuilding
         self.keeper.update(outcome)
         if not outcome.keyframe:
-            cfg = self.slam.config
-            points = scan_points(
-                ranges, scan_angles(scan), self.laser_pose, cfg.min_range_m, cfg.max_range_m
-            )
-            self.keeper.add_scan(outcome.pose, points, self.laser_pose)
+            self.keeper.add_scan(outcome.pose, ranges, scan_angles(scan), self.laser_pose)
         if self.keeper.rebuilding and not rebuilding and self.events is not None:
             self.events.emit(
                 "info", "mapping", f"loop closed: map moved {outcome.map_shift_m:.2f} m, rebuilding"

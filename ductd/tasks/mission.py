@@ -45,6 +45,7 @@ from ..bus.messages import MissionState, VelocityCommand
 from ..bus.session import PolledSubscription, Publisher
 from ..fusion.estimator import PoseEstimator
 from ..mission.outputs import Hazard
+from ..nav.costmap import MapPatch
 from ..nav.navigator import Navigator, NavOutput
 from ..slam.grid import OccupancyGrid
 from ..slam.pipeline import scan_points
@@ -102,6 +103,9 @@ class MissionRecord:
     dead_ends: int = 0
     outcome: str | None = None
 
+
+#: A goal's map refresh covers at most this far either side of the robot-goal midpoint.
+MAX_REFRESH_HALF_M = 15.0
 
 #: The navigator's reason when a dead-end recovery backed up but could not turn around.
 TOO_NARROW_TO_TURN = "cannot turn around here"
@@ -442,6 +446,7 @@ class MissionTask:
                 self.record.hazards.append(Hazard("stuck", x, y, now_s))
 
     def _goal_to(self, now_s: float, x: float, y: float, yaw: float | None = None) -> None:
+        self._refresh_map_towards(x, y)
         reply = self.navigator.set_goal(x, y, yaw)
         if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
             # an explorer's goal at a wall (the mean of an opening beside a corner, the
@@ -451,6 +456,20 @@ class MissionTask:
         self.record.goals += 1
         if not reply.accepted:
             self._apply(self.behaviour.handle(fsm.NavFailed(now_s, reply.reason)))
+
+    def _refresh_map_towards(self, x: float, y: float) -> None:
+        """The navigator's copy of the map, fresh between the robot and a new goal: the
+        explorer chose the goal on the live map, which the navigator reads only every few
+        seconds."""
+        grid = self.grid()
+        if not grid.tile_count or not (math.isfinite(x) and math.isfinite(y)):
+            return
+        px, py, _ = self._pose()
+        centre = np.array([(px + x) / 2.0, (py + y) / 2.0])
+        half_m = min(math.hypot(x - px, y - py) / 2.0 + 2.0, MAX_REFRESH_HALF_M)
+        self.navigator.global_map.paste(
+            MapPatch.from_grid(grid, grid.window_around(centre, half_m))
+        )
 
     def _nearest_safe(self, x: float, y: float) -> tuple[float, float] | None:
         """The nearest traversable cell of the global costmap within ``goal_snap_m``."""
