@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from ..config import RobotConfig
 from ..daemon import RunResult
 from ..slam.grid import OccupancyGrid
 from ..slam.mapio import atomic_write_bytes
-from .outputs import write_run_outputs
+from .outputs import Hazard, write_run_outputs
 from .run import MissionOptions
 from .scoring import explored_fraction, footprint_points, mark_footprints
 
@@ -98,9 +99,9 @@ def build_report(
         "goals_failed": record.goals_failed if record is not None else 0,
         "dead_ends": record.dead_ends if record is not None else 0,
         "branches": int(summary.get("branches", 0)),
-        "holes_found": sum(1 for h in hazards if h.kind == "hole"),
-        "bars_found": sum(1 for h in hazards if h.kind == "bar"),
-        "bumps_found": sum(1 for h in hazards if h.kind == "bump"),
+        "holes_found": distinct_places(hazards, "hole"),
+        "bars_found": distinct_places(hazards, "bar"),
+        "bumps_found": distinct_places(hazards, "bump"),
         "centreline_m": round(geometry.centreline_length_m(), 2),
         "reachable_floor_m2": round(float(floor.area), 3),
         "transitions": [
@@ -110,6 +111,16 @@ def build_report(
         "explorer_summary": _jsonable(summary),
         "counters": {k: int(v) for k, v in sorted(counters.items()) if v},
     }
+
+
+def distinct_places(hazards: Sequence[Hazard], kind: str, apart_m: float = 0.3) -> int:
+    """How many separate hazards of ``kind``: one reading marks a hole wall to wall as
+    several hazards, so marks closer than ``apart_m`` to a counted one are the same."""
+    counted: list[tuple[float, float]] = []
+    for h in hazards:
+        if h.kind == kind and all(math.hypot(h.x_m - x, h.y_m - y) > apart_m for x, y in counted):
+            counted.append((h.x_m, h.y_m))
+    return len(counted)
 
 
 def write_mission_outputs(
