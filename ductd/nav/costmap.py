@@ -212,6 +212,28 @@ class Costmap:
         return np.asarray(self.cost < COST_INSCRIBED, dtype=bool)
 
 
+def nearest_traversable(costmap: Costmap, xy: npt.ArrayLike, radius_m: float) -> FloatArray | None:
+    """Centre of the traversable cell nearest to ``xy`` within ``radius_m``, or None."""
+    point = np.asarray(xy, dtype=np.float64).reshape(2)
+    if not np.isfinite(point).all():
+        return None
+    reach = math.ceil(radius_m / costmap.resolution_m)
+    rows, cols = costmap.cells_of(point)
+    dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
+    r, c = rows[0] + dr.ravel(), cols[0] + dc.ravel()
+    inside = costmap.inside(r, c)
+    r, c = r[inside], c[inside]
+    free = costmap.cost[r, c] < COST_INSCRIBED
+    centres = costmap.centres_of(r[free], c[free])
+    if not len(centres):
+        return None
+    d = np.hypot(centres[:, 0] - point[0], centres[:, 1] - point[1])
+    best = int(np.argmin(d))
+    if d[best] > radius_m:
+        return None
+    return np.asarray(centres[best], dtype=np.float64)
+
+
 def inflate(clearance_m: npt.ArrayLike, config: NavConfig) -> UInt8Array:
     """Inflation cost of a centre-to-obstacle distance (0 means "on an obstacle")."""
     d = np.asarray(clearance_m, dtype=np.float64)

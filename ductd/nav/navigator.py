@@ -65,6 +65,7 @@ from .costmap import (
     HazardLayer,
     LocalCostmap,
     MapPatch,
+    nearest_traversable,
     overlay_local,
 )
 from .planner import (
@@ -352,22 +353,7 @@ class Navigator:
         at_edge = cost == COST_UNKNOWN or (cost >= COST_INSCRIBED and wall > cfg.inscribed_radius_m)
         if not at_edge:
             return None
-        res = costmap.resolution_m
-        reach = math.ceil(cfg.unknown_goal_snap_m / res)
-        rows, cols = costmap.cells_of(goal)
-        dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-        r, c = rows[0] + dr.ravel(), cols[0] + dc.ravel()
-        inside = costmap.inside(r, c)
-        r, c = r[inside], c[inside]
-        free = costmap.cost[r, c] < COST_INSCRIBED
-        centres = costmap.centres_of(r[free], c[free])
-        if not len(centres):
-            return None
-        d = np.hypot(centres[:, 0] - goal[0], centres[:, 1] - goal[1])
-        best = int(np.argmin(d))
-        if d[best] > cfg.unknown_goal_snap_m:
-            return None
-        return np.asarray(centres[best], dtype=np.float64)
+        return nearest_traversable(costmap, goal, cfg.unknown_goal_snap_m)
 
     def cancel(self) -> None:
         """Drop the goal (or a dead-end recovery); the next step commands zero."""

@@ -45,7 +45,7 @@ from ..bus.messages import MissionState, VelocityCommand
 from ..bus.session import PolledSubscription, Publisher
 from ..fusion.estimator import PoseEstimator
 from ..mission.outputs import Hazard
-from ..nav.costmap import MapPatch
+from ..nav.costmap import MapPatch, nearest_traversable
 from ..nav.navigator import Navigator, NavOutput
 from ..slam.grid import OccupancyGrid
 from ..slam.pipeline import scan_points
@@ -474,23 +474,10 @@ class MissionTask:
     def _nearest_safe(self, x: float, y: float) -> tuple[float, float] | None:
         """The nearest traversable cell of the global costmap within ``goal_snap_m``."""
         costmap = self.navigator.global_map.costmap()
-        if costmap is None or not (math.isfinite(x) and math.isfinite(y)):
+        if costmap is None:
             return None
-        reach = math.ceil(self.settings.goal_snap_m / costmap.resolution_m)
-        rows, cols = costmap.cells_of(np.array([[x, y]]))
-        dr, dc = np.mgrid[-reach : reach + 1, -reach : reach + 1]
-        r, c = rows[0] + dr.ravel(), cols[0] + dc.ravel()
-        inside = costmap.inside(r, c)
-        r, c = r[inside], c[inside]
-        ok = costmap.traversable_mask()[r, c]
-        if not ok.any():
-            return None
-        centres = costmap.centres_of(r[ok], c[ok])
-        d = np.hypot(centres[:, 0] - x, centres[:, 1] - y)
-        best = int(np.argmin(d))
-        if d[best] > self.settings.goal_snap_m:
-            return None
-        return (float(centres[best, 0]), float(centres[best, 1]))
+        near = nearest_traversable(costmap, (x, y), self.settings.goal_snap_m)
+        return None if near is None else (float(near[0]), float(near[1]))
 
     def _at_home(self, pose: Pose) -> bool:
         return math.hypot(pose[0], pose[1]) <= 2.0 * self.settings.home_tolerance_m
