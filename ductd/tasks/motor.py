@@ -39,6 +39,9 @@ from ..motion import ZERO, BodyVelocity, clamp_velocity, ramp_velocity, wheel_sp
 from ..safety import SafetySensors
 from .state import DaemonState, EventLog
 
+#: Just past the deadman time, so the stop is certain when the task wakes for it.
+DEADMAN_EPS_S = 1e-6
+
 # The kinds of reason the motors are held at zero (events and counters name them).
 SAFETY_SENSOR = "safety_sensor"
 NO_COMMAND = "no_command"
@@ -205,7 +208,12 @@ class MotorTask:
                     tick += 1
                 while next_s <= now_s:
                     next_s += period_s
-                await sleep_until_or_set(self.clock, next_s, self._wake)
+                # a stream that stops is caught at its deadline, not up to a tick after
+                wake_s = next_s
+                deadman_at_s = self._last_command_s + self.limits.deadman_s + DEADMAN_EPS_S
+                if not reason and now_s < deadman_at_s < wake_s:
+                    wake_s = deadman_at_s
+                await sleep_until_or_set(self.clock, wake_s, self._wake)
         finally:
             self.velocity = ZERO
             await self.motors.stop()
