@@ -16,6 +16,8 @@ from drivers.base import Clock
 from drivers.servo import ArmServo
 from drivers.spec import ArmSpec
 
+from ..clock import sleep_until_or_set
+
 ArmMode = Literal["sweep", "retract"]
 
 
@@ -52,16 +54,6 @@ async def sweep_arm(
             side = -side
         next_s += half_period_s
         control.changed.clear()
-        await _sleep_or_change(clock, next_s, control.changed)
+        await sleep_until_or_set(clock, next_s, control.changed)
         if control.changed.is_set():
             next_s = clock.now()
-
-
-async def _sleep_or_change(clock: Clock, until_s: float, changed: asyncio.Event) -> None:
-    """Until ``until_s`` on the clock, or until the request changes, whichever is first."""
-    async with asyncio.TaskGroup() as tg:
-        sleeper = tg.create_task(clock.sleep_until(until_s))
-        waiter = tg.create_task(changed.wait())
-        await asyncio.wait({sleeper, waiter}, return_when=asyncio.FIRST_COMPLETED)
-        sleeper.cancel()
-        waiter.cancel()

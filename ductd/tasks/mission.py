@@ -76,7 +76,6 @@ class MissionSettings:
     home_tolerance_m: float = 0.05
     battery_check_s: float = 5.0
     cruise_speed_m_s: float = 0.08
-    map_full_refresh_s: float = 30.0
     goal_snap_m: float = 0.3  # a refused goal is moved at most this far to a safe cell
     settle_s: float = 1.5  # wait this long after the start for the first scans to map
 
@@ -166,15 +165,12 @@ class MissionTask:
         self._published_transitions = 0
         self._want_goal = False
         self._goal: tuple[float, float] | None = None
-        self._goal_yaw: float | None = None
         self._decision: Any = None  # the explorer's last goal, for its failure report
         self._manoeuvre = False
-        self._home_goal = False
         self._last_battery_check_s = -math.inf
         self._battery_v: float | None = None
         self._arm_angle: ServoState | None = None
         self._last_output: NavOutput | None = None
-        self._last_map_full_s = -math.inf
         self._map_loops = 0
         self._ended = False
         self._first_tick_s: float | None = None
@@ -365,7 +361,6 @@ class MissionTask:
         self._want_goal = False
         decision = self.explorer.decide(self.grid(), pose, now_s)
         if hasattr(decision, "x_m"):
-            self._goal_yaw = getattr(decision, "yaw_rad", None)
             self._decision = decision
             event: fsm.Event = fsm.GoalChosen(now_s, decision.x_m, decision.y_m, decision.reason)
         else:
@@ -418,10 +413,8 @@ class MissionTask:
         elif isinstance(action, fsm.Navigate):
             # the explorer's wish to face a way on arrival is not passed on: in a duct
             # narrower than the robot's swept circle it cannot turn in place there
-            self._goal_yaw = None
             self._goal_to(now_s, action.x_m, action.y_m)
         elif isinstance(action, fsm.NavigateHome):
-            self._home_goal = True
             self._goal_to(now_s, 0.0, 0.0)
         elif isinstance(action, (fsm.TurnAround, fsm.RotateRecovery)):
             self._manoeuvre = True
@@ -445,13 +438,13 @@ class MissionTask:
                 x, y, _ = self._pose()
                 self.record.hazards.append(Hazard("stuck", x, y, now_s))
 
-    def _goal_to(self, now_s: float, x: float, y: float, yaw: float | None = None) -> None:
+    def _goal_to(self, now_s: float, x: float, y: float) -> None:
         self._refresh_map_towards(x, y)
-        reply = self.navigator.set_goal(x, y, yaw)
+        reply = self.navigator.set_goal(x, y)
         if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
             # an explorer's goal at a wall (the mean of an opening beside a corner, the
             # start pose after drift): the nearest cell the robot's centre may be on
-            reply = self.navigator.set_goal(near[0], near[1], yaw)
+            reply = self.navigator.set_goal(near[0], near[1])
         self._goal = (x, y)
         self.record.goals += 1
         if not reply.accepted:
