@@ -137,7 +137,8 @@ def test_range_noise_invents_no_information_along_a_corridor() -> None:
         assert np.sqrt(eigval.max()) > 10.0
         info = result.information
         assert abs(free @ info @ free) < 1e-9 * info[1, 1]  # none at all along the free axis
-        assert info[0, 0] < 1e-4 * info[1, 1]
+        # along x only what the heading error tilts over from across (0.02 rad at most)
+        assert info[0, 0] < 0.02**2 * info[1, 1]
         moved = result.pose - prior
         assert abs(moved[:2] @ free[:2]) < 1e-9  # not moved along it either
         assert abs(moved[0]) < 1e-3

@@ -7,8 +7,9 @@ a tile exists only once a beam has touched it, so the memory follows the explore
 returned by this module are indexed ``[iy, ix]`` (row = y), with row 0 at the lowest y.
 
 A scan update works on one dense window (the bounding box of the scan): every beam is
-sampled at ``step = ray_step_cells * res`` from the origin up to half a cell before its
-end point, all beams at once (``np.repeat`` builds the sample list); a cell is updated
+sampled once per cell along its major axis (a Bresenham line; ``ray_step_cells`` sets
+the spacing) from the origin up to half a cell before its end point, all beams at once
+(``np.repeat`` builds the sample list); a cell is updated
 at most once per scan, and a cell holding an end point is never cleared by the same
 scan. Beams without a return are not used to clear space by default: in a metal duct a
 missing return is as often a specular reflection off a wall as open space.
@@ -44,7 +45,7 @@ class GridConfig:
     logodds_max: float = 3.5
     occupied_thresh: float = 0.65
     free_thresh: float = 0.196
-    ray_step_cells: float = 0.5  # sample spacing along a beam, in cells
+    ray_step_cells: float = 1.0  # sample spacing along a beam's major axis, in cells
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.resolution_m <= 0.10:
@@ -202,7 +203,7 @@ class OccupancyGrid:
         if ends.shape[0] == 0 or not np.isfinite(origin).all():
             return
         res = self.resolution_m
-        samples = ray_samples(origin, ends, self.config.ray_step_cells * res, res * 0.5)
+        samples = ray_samples(origin, ends, self.config.ray_step_cells, res, res * 0.5)
         lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
         hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
         nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
@@ -263,30 +264,35 @@ def _span(tile_index: int, start: int, count: int) -> tuple[int, int, int]:
 
 def _mark(points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: float) -> BoolArray:
     """A window-sized mask with the cells holding ``points`` set."""
-    mask = np.zeros((ny, nx), dtype=bool)
+    mask = np.zeros(ny * nx, dtype=bool)
     if points.shape[0]:
         cells = np.floor(points / res).astype(np.int64) - lo
-        mask[cells[:, 1], cells[:, 0]] = True
-    return mask
+        mask[cells[:, 1] * nx + cells[:, 0]] = True
+    return mask.reshape(ny, nx)
 
 
 def ray_samples(
-    origin: FloatArray, ends: FloatArray, step_m: float, stop_short_m: float
+    origin: FloatArray, ends: FloatArray, step_cells: float, res: float, stop_short_m: float
 ) -> FloatArray:
-    """Points every ``step_m`` along each beam from ``origin`` to ``stop_short_m`` before its end.
+    """Points along each beam from ``origin`` to ``stop_short_m`` before its end, one every
+    ``step_cells`` cells along the beam's major axis (a Bresenham line at 1 cell: every
+    column, or row, it crosses is visited once).
 
-    All beams at once: sample ``k`` of beam ``b`` sits at ``origin + (k + 0.5) step u_b``.
+    All beams at once: sample ``k`` of beam ``b`` sits at ``origin + (k + 0.5) step_b u_b``
+    with ``step_b = step_cells * res / max(|u_b.x|, |u_b.y|)``.
     """
     delta = ends - origin
     length = np.hypot(delta[:, 0], delta[:, 1])
-    counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step_m).astype(np.int64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = delta / length[:, None]
+        step = (step_cells * res) / np.maximum(np.abs(unit[:, 0]), np.abs(unit[:, 1]))
+        counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
+    counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
     total = int(counts.sum())
     if total == 0:
         return np.empty((0, 2))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = delta / length[:, None]
     beam = np.repeat(np.arange(counts.size), counts)
     first = np.cumsum(counts) - counts
     k = np.arange(total) - np.repeat(first, counts)
-    dist = (k + 0.5) * step_m
+    dist = (k + 0.5) * step[beam]
     return origin + unit[beam] * dist[:, None]

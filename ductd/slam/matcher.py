@@ -57,8 +57,8 @@ class MatcherConfig:
     huber_m: float = 0.05  # residuals beyond this get linear (not quadratic) cost
     correlation: float = 8.0  # neighbouring points are not independent: info / this
     iterations: int = 12
-    converged_step_m: float = 1e-4
-    converged_step_rad: float = 1e-4
+    converged_step_m: float = 5e-4
+    converged_step_rad: float = 5e-4
     hit_distance_m: float = 0.08  # a point this close to a wall counts for the score
     max_variance: float = 1e4  # cap of a covariance eigenvalue (m^2 or rad^2)
     max_points: int = 400  # points used for matching (evenly thinned)
@@ -347,18 +347,20 @@ def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
     step = np.hypot(*np.diff(pts, axis=0).T)
     gap = np.minimum(np.append(step, np.inf), np.insert(step, 0, np.inf))
     radius = np.clip(cfg.normal_spacing_radius * gap, cfg.normal_radius_m, cfg.normal_max_radius_m)
-    r2 = radius**2
-    reach = []
-    for sign, room in ((-1, index), (1, n - 1 - index)):
-        lo = np.zeros(n, dtype=np.intp)
-        hi = np.minimum(room, cfg.normal_max_neighbours)
-        while np.any(lo < hi):
-            mid = (lo + hi + 1) // 2
-            d = pts[index + sign * mid] - pts
-            inside = d[:, 0] ** 2 + d[:, 1] ** 2 <= r2
-            lo = np.where(inside, mid, lo)
-            hi = np.where(inside, hi, mid - 1)
-        reach.append(lo)
+    # both sides at once: rows [0, n) look back along the scan, rows [n, 2n) ahead
+    sign = np.repeat([-1, 1], n)
+    base = np.tile(index, 2)
+    r2 = np.tile(radius**2, 2)
+    centre = pts[base]
+    lo = np.zeros(2 * n, dtype=np.intp)
+    hi = np.minimum(np.concatenate([index, n - 1 - index]), cfg.normal_max_neighbours)
+    while np.any(lo < hi):
+        mid = (lo + hi + 1) // 2
+        d = pts[base + sign * mid] - centre
+        inside = d[:, 0] ** 2 + d[:, 1] ** 2 <= r2
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid - 1)
+    reach = (lo[:n], lo[n:])
     first, last = index - reach[0], index + reach[1] + 1  # window [first, last)
     centred = pts - pts.mean(axis=0)
     x, y = centred[:, 0], centred[:, 1]
