@@ -55,3 +55,17 @@ def test_a_generated_network_with_a_trapdoor_and_a_narrow_branch() -> None:
     run = run_world(world, 3, 2)
     check(run)
     assert any(not o.reachable for o in run.outcomes)
+
+
+def test_turning_into_a_branch_as_narrow_as_the_main_duct() -> None:
+    """Past a T junction of two 0.30 m ducts the robot must come back and turn into the
+    branch: on the centreline the swept circle has 8 mm to spare, so it has to pick the
+    roomier spot in the branch's mouth (and not give up on the junction)."""
+    from .navsim import ClosedLoop
+
+    loop = ClosedLoop(load_world(WORLDS / "t_junction.toml"), seed=1)
+    # map frame = start pose (0.3, 0): the junction is at x = 2.7
+    for goal in [(3.4, 0.0), (2.7, 0.83), (0.0, 0.0)]:
+        outcome = loop.run_goal(goal, reachable=True, timeout_s=200.0)
+        assert outcome.status == "succeeded", (goal, outcome.reason)
+        assert outcome.collisions == 0 and outcome.falls == 0

@@ -213,6 +213,23 @@ def test_local_clearing_keeps_the_robots_surroundings_and_the_hazards() -> None:
     assert costmap.clearance_exact([[0.5, 0.0]])[0] == 0.0  # the hazard is still there
 
 
+def test_local_points_move_with_the_map_frame() -> None:
+    """A loop closure moves the map frame: the kept walls move rigidly with it."""
+    local = LocalCostmap(CONFIG, HazardLayer())
+    local.add_points(0.0, wall_points(0.15), (0.0, 0.0))
+    before = local.points().copy()
+    local.move_frame((0.10, -0.05, math.pi / 2))  # a quarter turn about the old origin
+    moved = local.points()
+    expected = np.column_stack([0.10 - before[:, 1], -0.05 + before[:, 0]])
+    # the points are re-binned into 1 cm voxels, so compare the clouds both ways
+    costmap = local.build((0.10, -0.05))
+    assert np.abs(costmap.clearance_exact(expected)).max() <= 0.006
+    assert abs(len(moved) - len(before)) <= 0.05 * len(before)
+    # the walls ran along x at y = +-0.15; now along y at x = 0.10 -+ 0.15
+    assert costmap.clearance_exact([[0.10, -0.05]])[0] == pytest.approx(0.15, abs=0.006)
+    assert costmap.clearance_exact([[0.10, 0.30]])[0] == pytest.approx(0.15, abs=0.006)
+
+
 def test_old_points_a_new_scan_sees_through_are_cleared() -> None:
     local = LocalCostmap(CONFIG, HazardLayer())
     ghost = np.array([[0.5, 0.0]])  # something once seen 0.5 m ahead

@@ -695,6 +695,26 @@ def _voxel_keys(xy: FloatArray) -> npt.NDArray[np.int64]:
     return (q[:, 0] << 32) ^ (q[:, 1] & 0xFFFFFFFF)
 
 
+def _merge_voxels(xy: FloatArray, weight: FloatArray, stamp_s: FloatArray) -> _Voxels:
+    """One point per voxel: the weighted mean of the points in it (repeated views
+    average the laser noise out instead of piling up noisy extremes), their total weight
+    (capped: a running average) and the newest stamp."""
+    unique, inverse = np.unique(_voxel_keys(xy), return_inverse=True)
+    total = np.bincount(inverse, weights=weight, minlength=len(unique))
+    mean = (
+        np.column_stack(
+            [
+                np.bincount(inverse, weights=weight * xy[:, 0], minlength=len(unique)),
+                np.bincount(inverse, weights=weight * xy[:, 1], minlength=len(unique)),
+            ]
+        )
+        / total[:, None]
+    )
+    newest = np.full(len(unique), -np.inf)
+    np.maximum.at(newest, inverse, stamp_s)
+    return _Voxels(unique, mean, np.minimum(total, VOXEL_MAX_WEIGHT), newest)
+
+
 def scan_end_points(
     ranges_m: npt.ArrayLike,
     angles_rad: npt.ArrayLike,
@@ -834,24 +854,27 @@ class LocalCostmap:
             keep &= ~_seen_through(np.asarray(origin_xy, dtype=np.float64).reshape(2), pts, v.xy)
         # merge: each voxel's point is the weighted mean of its observations, so repeated
         # views average the laser noise out instead of piling up noisy extremes
-        keys = np.concatenate([v.keys[keep], _voxel_keys(pts)])
-        weight = np.concatenate([v.weight[keep], np.ones(len(pts))])
-        xy = np.vstack([v.xy[keep], pts])
-        stamps = np.concatenate([v.stamp_s[keep], np.full(len(pts), float(stamp_s))])
-        unique, inverse = np.unique(keys, return_inverse=True)
-        total = np.bincount(inverse, weights=weight, minlength=len(unique))
-        mean = (
-            np.column_stack(
-                [
-                    np.bincount(inverse, weights=weight * xy[:, 0], minlength=len(unique)),
-                    np.bincount(inverse, weights=weight * xy[:, 1], minlength=len(unique)),
-                ]
-            )
-            / total[:, None]
+        self._voxels = _merge_voxels(
+            np.vstack([v.xy[keep], pts]),
+            np.concatenate([v.weight[keep], np.ones(len(pts))]),
+            np.concatenate([v.stamp_s[keep], np.full(len(pts), float(stamp_s))]),
         )
-        newest = np.full(len(unique), -np.inf)
-        np.maximum.at(newest, inverse, stamps)
-        self._voxels = _Voxels(unique, mean, np.minimum(total, VOXEL_MAX_WEIGHT), newest)
+        self._tree = None
+
+    def move_frame(self, correction: tuple[float, float, float]) -> None:
+        """The map frame jumped under the kept points (a loop closure moved the map and
+        the pose with it): move them rigidly by ``correction`` (x, y, yaw: new map frame
+        from old, about the old origin), so the walls they stand for stay where the robot
+        now thinks it is relative to them."""
+        v = self._voxels
+        if not len(v.keys):
+            return
+        x, y, yaw = correction
+        c, s = math.cos(yaw), math.sin(yaw)
+        moved = np.column_stack(
+            [x + c * v.xy[:, 0] - s * v.xy[:, 1], y + s * v.xy[:, 0] + c * v.xy[:, 1]]
+        )
+        self._voxels = _merge_voxels(moved, v.weight, v.stamp_s)
         self._tree = None
 
     def nearest_point_m(self, xy: npt.ArrayLike) -> FloatArray:

@@ -96,6 +96,7 @@ HOLE_WALL_M = 0.02
 #: spare beyond what a turn needs; its detour is kept at least this long before replanning.
 TURN_SPOT_RADIUS_M = 0.45
 TURN_SPOT_EXTRA_M = 0.004
+TURN_SPOT_SPARE_M = 0.02
 TURN_SPOT_HOLD_S = 20.0
 #: Length of path checked for driven floor before backing up along it.
 REVERSE_CHECK_M = 0.25
@@ -221,6 +222,19 @@ class Navigator:
         self.local.add_points(now_s, points_xy, centre, laser_xy)
         self.local.build(centre)
         self._new_scan = True
+
+    def move_map_frame(self, correction: tuple[float, float, float]) -> None:
+        """A loop closure moved the map, and the robot's pose with it, by ``correction``
+        (new map frame from old): the local laser points move with it (else the walls
+        behind the robot would stand where the old frame put them, and a turn checked
+        against them could hit the real ones), and the path is planned again."""
+        self.local.move_frame(correction)
+        if self._pose is not None:
+            x, y, yaw = correction
+            px, py = self._pose[0], self._pose[1]
+            c, s = math.cos(yaw), math.sin(yaw)
+            self.local.build((x + c * px - s * py, y + s * px + c * py))
+        self._next_replan_s = -math.inf
 
     def mark_hazard(
         self, now_s: float, kind: str, xy: tuple[float, float], radius_m: float | None = None
@@ -492,9 +506,15 @@ class Navigator:
         if not len(spots):
             return False
         need = cfg.circumscribed_radius_m + cfg.rotate_margin_m + TURN_SPOT_EXTRA_M
-        ok = local.clearance_exact(spots) >= need
-        if not ok.any():
+        clearance = local.clearance_exact(spots)
+        if not (clearance >= need).any():
             return False
+        # the nearest spot with room to spare if there is one (a turn on the very edge of
+        # fitting fails on the map's half-cell quantisation and the wheels' slip): in a
+        # junction of two narrow ducts that is the mouth of the branch, not the crossing
+        # of the centrelines
+        want = min(need + TURN_SPOT_SPARE_M, float(clearance.max()))
+        ok = clearance >= want
         for k in np.argsort(np.where(ok, dist, np.inf))[: int(ok.sum())]:
             spot = spots[k]
             leg = resample_path(np.vstack([pose[:2], spot]), cfg.waypoint_spacing_m)

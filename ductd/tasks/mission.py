@@ -45,11 +45,10 @@ from ..bus.messages import MissionState, VelocityCommand
 from ..bus.session import PolledSubscription, Publisher
 from ..fusion.estimator import PoseEstimator
 from ..mission.outputs import Hazard
-from ..nav.costmap import MapPatch, nearest_traversable
+from ..nav.costmap import MapPatch, nearest_traversable, scan_end_points
 from ..nav.navigator import Navigator, NavOutput
 from ..slam.grid import OccupancyGrid
-from ..slam.pipeline import scan_points
-from ..slam.se2 import compose, transform_points
+from ..slam.se2 import compose, inverse, transform_points
 from .arm import ArmControl
 from .mapping import laser_mounting, scan_angles
 from .state import DaemonState, EventLog
@@ -172,6 +171,7 @@ class MissionTask:
         self._arm_angle: ServoState | None = None
         self._last_output: NavOutput | None = None
         self._map_loops = 0
+        self._last_map_from_odom: npt.NDArray[np.float64] | None = None
         self._ended = False
         self._first_tick_s: float | None = None
 
@@ -256,11 +256,24 @@ class MissionTask:
         self._apply(b.handle(event))
         return CommandReply(command=name, accepted=True, reason="accepted", state=b.state)
 
+    def _map_from_odom(self) -> npt.NDArray[np.float64]:
+        """The ``map -> odom`` transform (x, y, yaw): where loop closures show up."""
+        poses = self.estimator.poses
+        in_map = np.array([poses.map.x_m, poses.map.y_m, poses.map.yaw_rad])
+        in_odom = np.array([poses.odom.x_m, poses.odom.y_m, poses.odom.yaw_rad])
+        return compose(in_map, inverse(in_odom))
+
     def _feed_navigator(self, now_s: float, pose: Pose) -> None:
         nav = self.navigator
         loops = self.state.counters["slam_loops"]
         full = loops != self._map_loops
         self._map_loops = loops
+        map_from_odom = self._map_from_odom()
+        if full and self._last_map_from_odom is not None:
+            # the closure moved the pose: the navigator's local points go with it
+            jump = compose(map_from_odom, inverse(self._last_map_from_odom))
+            nav.move_map_frame((float(jump[0]), float(jump[1]), float(jump[2])))
+        self._last_map_from_odom = map_from_odom
         grid = self.grid()
         if grid.tile_count:
             nav.update_map(grid, now_s, full=full, robot_xy=pose[:2])
@@ -269,9 +282,12 @@ class MissionTask:
             scan = newest
         if scan is not None:
             ranges = np.asarray(scan.ranges_m, dtype=np.float64)
-            points = scan_points(ranges, scan_angles(scan), self.laser_pose, 0.03, 5.6)
-            laser_xy = compose(np.asarray(pose), self.laser_pose)[:2]
-            nav.add_scan(now_s, transform_points(np.asarray(pose), points), pose[:2], laser_xy)
+            # smoothed over neighbouring beams: clearance is the distance to the nearest
+            # point, and raw 1 cm range noise would make a narrow duct 2-3 cm narrower
+            laser = compose(np.asarray(pose), self.laser_pose)
+            laser_pose = (float(laser[0]), float(laser[1]), float(laser[2]))
+            points = scan_end_points(ranges, scan_angles(scan), laser_pose, min_range_m=0.03)
+            nav.add_scan(now_s, points, pose[:2], laser[:2])
         while (arm := self.inputs.arm.poll()) is not None:
             self._arm_angle = arm
         while (battery := self.inputs.battery.poll()) is not None:
