@@ -77,3 +77,16 @@ def test_the_recording_replays_into_the_same_decisions(
     close = [r for r in rows if r["replayed"] == "goal" and float(r["distance_m"]) <= 0.10]
     assert len(close) >= 0.75 * len(rows)
     assert (tmp_path / "map.pgm").is_file() and (tmp_path / "poses.txt").is_file()
+
+
+def test_the_readme_world_is_explored_through_its_junction(tmp_path: Path) -> None:
+    """The README's main command's world: a T of two 0.30 m ducts. The robot must turn
+    into the branch at the junction (8 mm to spare for the swept circle on the
+    centrelines), explore it and come back round the corner with its arm against the
+    walls."""
+    figures = run_mission(load_world(WORLDS / "t_junction.toml"), tmp_path, timeout_s=900.0)
+    r = figures.report
+    assert r["outcome"] == "complete", r["transitions"][-3:]
+    assert r["explored_fraction"] >= 0.97
+    assert r["return_error_m"] <= 0.10
+    assert r["collisions"] == 0 and r["falls"] == 0

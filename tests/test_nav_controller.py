@@ -93,6 +93,22 @@ def test_it_follows_a_path_and_arrives_within_tolerance() -> None:
     assert commands[-1].v_m_s == 0.0 and commands[-1].w_rad_s == 0.0
 
 
+def test_with_the_arm_against_a_wall_it_turns_to_the_path_instead_of_arcing() -> None:
+    """A heading error too small for a turn in place normally gives an arc; with the arm
+    pressed against a wall (``turn_first``) forward motion is refused, so it turns."""
+    error = 0.5 * (CONFIG.rotate_done_rad + CONFIG.rotate_heading_rad)
+    commands = {}
+    for turn_first in (False, True):
+        follower = PathFollower(CONFIG)
+        follower.set_path(straight_path(0.0, 1.2))
+        commands[turn_first] = follower.compute(
+            (0.0, 0.0, error), (0.0, 0.0), DT, duct(0.3), turn_first=turn_first
+        )
+    assert commands[False].mode != "rotate" and commands[False].v_m_s > 0.0
+    assert commands[True].mode == "rotate" and commands[True].v_m_s == 0.0
+    assert commands[True].w_rad_s < 0.0  # towards the path
+
+
 def test_it_turns_in_place_when_the_path_is_behind_and_there_is_room() -> None:
     follower = PathFollower(CONFIG)
     follower.set_path(straight_path(0.0, -1.0))

@@ -278,10 +278,12 @@ class PathFollower:
         dt_s: float,
         local: Costmap | None,
         reverse_allowed: bool = True,
+        turn_first: bool = False,
     ) -> Command:
         """The command for this cycle (see the module docstring). ``reverse_allowed``
         False forbids backing up (the arm senses holes only ahead: the navigator allows it
-        only over floor already driven)."""
+        only over floor already driven). ``turn_first``: turn in place for any heading
+        error above ``rotate_done_rad`` (the arm is against a wall: no arcs)."""
         cfg = self.config
         if not len(self.path):
             return self._out(0.0, 0.0, "idle", dt_s)
@@ -306,7 +308,8 @@ class PathFollower:
         tx, ty = c * dx + s * dy, -s * dx + c * dy
         dist = math.hypot(tx, ty)
         heading_error = math.atan2(ty, tx) if dist > 1e-6 else 0.0
-        want_turn = abs(heading_error) > cfg.rotate_heading_rad or (
+        rotate_above = cfg.rotate_done_rad if turn_first else cfg.rotate_heading_rad
+        want_turn = abs(heading_error) > rotate_above or (
             self.mode == "rotate" and abs(heading_error) > cfg.rotate_done_rad
         )
         if local is None:

@@ -100,6 +100,8 @@ TURN_SPOT_SPARE_M = 0.02
 TURN_SPOT_HOLD_S = 20.0
 #: Length of path checked for driven floor before backing up along it.
 REVERSE_CHECK_M = 0.25
+#: After the arm touched a wall, the follower turns to face the path this long.
+WALL_CONTACT_TURN_S = 2.0
 #: After a "blocked" from the follower, replan at most this often.
 BLOCKED_REPLAN_S = 1.0
 
@@ -153,6 +155,7 @@ class Navigator:
         self._pose: Pose | None = None
         self._next_replan_s = -math.inf
         self._last_blocked_replan_s = -math.inf
+        self._wall_contact_s = -math.inf  # the last bumper contact a wall explained
         self._hazard_revision = self.hazards.revision
         self._new_scan = False
         self._arm = ARM_SWEEP
@@ -276,8 +279,11 @@ class Navigator:
             and ceiling_sensor_height_m + ceiling_range_m < cfg.body_height_m + cfg.bar_margin_m
         ):
             found.append(self.mark_hazard(now_s, "bar", tip_xy))  # type: ignore[arg-type]
-        if bumper_pressed and not self.contact_is_wall(tip_xy):
-            found.append(self.mark_hazard(now_s, "contact", tip_xy))  # type: ignore[arg-type]
+        if bumper_pressed:
+            if self.contact_is_wall(tip_xy):
+                self._wall_contact_s = now_s
+            else:
+                found.append(self.mark_hazard(now_s, "contact", tip_xy))  # type: ignore[arg-type]
         return [h for h in found if h is not None]
 
     def _across_duct(self, tip_xy: tuple[float, float]) -> list[tuple[float, float]]:
@@ -446,8 +452,16 @@ class Navigator:
             self._centre_ahead()
         self._new_scan = False
 
+        # the arm touching a wall stops forward motion (the interlock): face the path
+        # before driving on, or the arc keeps pressing the arm into the wall
+        touching = now_s - self._wall_contact_s <= WALL_CONTACT_TURN_S
         command = self.follower.compute(
-            pose, velocity, dt_s, self.local.costmap, self._reverse_allowed(pose)
+            pose,
+            velocity,
+            dt_s,
+            self.local.costmap,
+            self._reverse_allowed(pose),
+            turn_first=touching,
         )
         if command.mode == "arrived":
             self.status = "succeeded"
