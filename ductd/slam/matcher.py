@@ -57,8 +57,8 @@ class MatcherConfig:
     huber_m: float = 0.05  # residuals beyond this get linear (not quadratic) cost
     correlation: float = 8.0  # neighbouring points are not independent: info / this
     iterations: int = 12
-    converged_step_m: float = 5e-4
-    converged_step_rad: float = 5e-4
+    converged_step_m: float = 1e-4
+    converged_step_rad: float = 1e-4
     hit_distance_m: float = 0.08  # a point this close to a wall counts for the score
     max_variance: float = 1e4  # cap of a covariance eigenvalue (m^2 or rad^2)
     max_points: int = 400  # points used for matching (evenly thinned)
