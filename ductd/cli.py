@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import logging
 import math
 import os
@@ -35,12 +36,24 @@ from .config import (
     resolve,
 )
 from .daemon import RunResult, run_daemon
+from .mission import resolution as resolution_bench
 from .mission.run import EXPLORERS, MissionOptions
+from .mission.simresume import StateKeepingSim, read_sim_state
 from .mission.simrun import write_mission_outputs
 from .profile import TaskProfiler, profile_json
 from .record import RecordingError
 from .report import commands as report_commands
 from .slam import commands as slam_commands
+from .slam.mapio import atomic_write_bytes
+from .slam.replay import default_config
+from .slam.resume import (
+    RUN_END_NAME,
+    NothingToResume,
+    ResumeError,
+    ResumePoint,
+    find_run_to_resume,
+    load_resume_point,
+)
 from .tasks.mission import MissionSettings
 from .tasks.state import DaemonState
 
@@ -48,6 +61,12 @@ log = logging.getLogger("ductd")
 
 #: Outcomes after which ``ductd sim`` exits 0.
 OK_OUTCOMES = {"stopped", "duration"}
+
+#: ``ductd run --resume`` without a folder: find the run to resume (``find_run_to_resume``).
+RESUME_AUTO = "auto"
+#: Behaviour states in which a mission had not been started (or had been paused): a
+#: resumed run waits for the operator then, as the run that died did.
+NOT_RUNNING = {"starting", "manual", "idle", "paused"}
 
 
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
@@ -87,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="no mission: the robot waits for ductctl drive (the skeleton's behaviour)",
     )
+    sim.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN_DIR",
+        help="carry on the killed mission in RUN_DIR (same world): its map, its map frame, "
+        "the simulated robot where it was",
+    )
 
     run = sub.add_parser("run", help="run the daemon on the robot's hardware")
     _add_config_args(run)
@@ -101,6 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="where this run's recording goes (default: $STATE_DIRECTORY or ./runs, /<date>)",
     )
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.add_argument(
+        "--resume",
+        nargs="?",
+        const=RESUME_AUTO,
+        metavar="RUN_DIR",
+        help="carry on a run that died, in its map frame: RUN_DIR, or (no value, the "
+        "systemd restart path) the newest unfinished run of this boot if there is one",
+    )
 
     check_hw = sub.add_parser("check-hardware", help="probe every configured device")
     check_hw.add_argument(
@@ -139,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     bexp.add_argument("--big", action="store_true", help="add the 300 m generated network")
     bexp.add_argument("--timeout", type=float, default=4 * 3600.0, help="per mission, sim s")
     bexp.add_argument("--out", type=Path, help="folder for the run folders (default: a temp)")
+    resolution_bench.add_bench_parser(bsub)
     bsim = bsub.add_parser("sim", help="simulated seconds per wall second, fast-forward")
     _add_config_args(bsim)
     bsim.add_argument("worlds", type=Path, nargs="*", help="default: every bundled world")
@@ -173,10 +208,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from .mission.bench import bench_explore
 
                 return bench_explore(args)
+            if args.bench_command == "resolution":
+                return resolution_bench.bench_resolution(args)
             from .bench import bench_sim
 
             return bench_sim(args)
-    except (ConfigError, WorldError, BusError, DeviceError, RecordingError) as exc:
+    except (ConfigError, WorldError, BusError, DeviceError, RecordingError, ResumeError) as exc:
         print(f"ductd: error: {exc}", file=sys.stderr)
         return 2
     return 2
@@ -274,7 +311,17 @@ def _mission(args: argparse.Namespace) -> int:
     if args.time_scale is None and not args.fast_forward:
         args.fast_forward = True  # headless by default: as fast as the tasks keep up
     robot, sim, simulation, zenoh_path = sim_settings(args)
-    out_dir = args.out or Path("runs") / f"{simulation.world.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    resume: ResumePoint | None = None
+    if args.resume is not None:
+        if args.out is not None and args.out.resolve() != args.resume.resolve():
+            raise ResumeError("--resume RUN_DIR carries on in RUN_DIR: leave --out out")
+        resume = load_resume_point(args.resume, default_config("urg").grid)
+        placed = read_sim_state(args.resume, simulation.world.name)
+    out_dir = (
+        args.resume
+        or args.out
+        or Path("runs") / f"{simulation.world.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     pace = "fast-forward" if sim.fast_forward else f"x{sim.time_scale:g} real time"
     print(
@@ -282,7 +329,10 @@ def _mission(args: argparse.Namespace) -> int:
         f"explorer {args.explorer}, {pace}, run folder {out_dir}. Ctrl-C stops.",
         flush=True,
     )
-    backend = SimBackend(robot, simulation)
+    backend = StateKeepingSim(robot, simulation, out_dir)
+    if resume is not None:
+        backend.world.place_in_map(*placed)
+        print(f"ductd sim: resuming {resume.describe()}", flush=True)
     options = MissionOptions(explorer=args.explorer, truth=backend.world.pose_in_map)
     profiler = TaskProfiler()
     result: RunResult = run_with_signals(
@@ -299,6 +349,7 @@ def _mission(args: argparse.Namespace) -> int:
             video_dir=out_dir / "video",
             record_dir=None if args.no_record else out_dir / "recording",
             profiler=profiler,
+            resume=resume,
         )
     )
     figures = write_mission_outputs(
@@ -310,12 +361,38 @@ def _mission(args: argparse.Namespace) -> int:
     return 0 if figures.outcome == "complete" else 1
 
 
+def resume_for_run(args: argparse.Namespace, runs: Path) -> ResumePoint | None:
+    """What ``ductd run --resume`` carries on (``None``: a new run); ``ResumeError`` when
+    the run to resume cannot be (a bad state file): never a new map frame over it."""
+    if args.resume is None:
+        return None
+    if args.resume != RESUME_AUTO:
+        return load_resume_point(Path(args.resume), default_config("urg").grid)
+    run_dir, notes = find_run_to_resume(runs)
+    for note in notes:
+        log.info("resume: %s", note)
+    if run_dir is None:
+        log.info("resume: no unfinished run of this boot under %s: a new run", runs)
+        return None
+    try:
+        return load_resume_point(run_dir, default_config("urg").grid)
+    except NothingToResume as exc:
+        log.info("resume: %s; a new run", exc)
+        return None
+
+
 def _run(args: argparse.Namespace) -> int:
     robot = load_robot_config(args.config)
     zenoh_path = args.zenoh or resolve(args.config, robot.bus.zenoh_config)
-    backend = RealBackend(robot)
     runs = Path(os.environ.get("STATE_DIRECTORY", "runs"))
+    resume = resume_for_run(args, runs)  # before any device is touched
+    backend = RealBackend(robot)
     run_dir = args.run_dir or runs / time.strftime("run-%Y%m%d-%H%M%S")
+    auto_start = args.autostart
+    if resume is not None:
+        run_dir = resume.run_dir
+        auto_start = resume.facts.mission_mode not in NOT_RUNNING  # it was under way
+        print(f"ductd: resuming {resume.describe()}", flush=True)
     print(f"ductd: robot '{robot.robot_id}' on its hardware, bus {zenoh_path}", flush=True)
     result: RunResult = run_with_signals(
         lambda shutdown: run_daemon(
@@ -328,10 +405,18 @@ def _run(args: argparse.Namespace) -> int:
             record_dir=run_dir / "recording",
             map_dir=run_dir,
             mission=MissionOptions(
-                settings=MissionSettings(auto_start=args.autostart, end_when_done=False)
+                settings=MissionSettings(auto_start=auto_start, end_when_done=False)
             ),
+            resume=resume,
         )
     )
+    # a clean stop ends the run: the next start (a restart after a crash skips this) is
+    # a new one. Not a resumed run that never relocalised: its files stay as they were,
+    # for another attempt
+    lost = result.counters.get("resume_restored", 0) > result.counters.get("resume_relocalised", 0)
+    if not lost:
+        end = {"outcome": result.outcome, "daemon_time_s": round(result.sim_time_s, 3)}
+        atomic_write_bytes(run_dir / RUN_END_NAME, (json.dumps(end) + "\n").encode())
     print(f"ductd: {result.outcome} after {result.sim_time_s:.1f} s", flush=True)
     return 0 if result.outcome in OK_OUTCOMES else 1
 

@@ -33,6 +33,7 @@ from .profile import TaskProfiler
 from .record import RecorderConfig, RunRecorder
 from .safety import SafetySensors
 from .sdnotify import daemon_summary, run_notifier
+from .slam.resume import ResumePoint
 from .tasks.arm import ArmControl, sweep_arm
 from .tasks.camera import make_video_writer, run_camera
 from .tasks.fusion import run_fusion
@@ -80,6 +81,7 @@ async def run_daemon(
     video_dir: Path | None = None,
     record_dir: Path | None = None,
     recording: RecorderConfig | None = None,
+    resume: ResumePoint | None = None,
 ) -> RunResult:
     """Run until ``shutdown`` is set (or ``duration_s`` seconds of the clock have passed).
 
@@ -93,12 +95,14 @@ async def run_daemon(
     what it produced into the options object. With a camera, ``video_dir`` records the
     inspection video there (segments and ``index.csv``). ``record_dir`` records every
     topic to rotated MCAP files there (an unfinished file from a crash is recovered).
+    ``resume`` carries on a run that died from its saved SLAM state (mapping on, the
+    motors held until relocalised: ``ductd/slam/resume.py``).
     """
     clock = backend.clock
     wall = WallClock()
     state = DaemonState()
     arm = ArmControl()
-    mapping = mapping or mission is not None
+    mapping = mapping or mission is not None or resume is not None
     profiler = profiler if profiler is not None else TaskProfiler()
     bus_cm = open_bus(zenoh_config, robot.robot_id, queue_depth=robot.bus.queue_depth)
     # the devices close (motors at zero) before the bus does
@@ -153,7 +157,9 @@ async def run_daemon(
                     arm=arm,
                 )
                 if mapping:
-                    mapper = _start_mapping(tg, bus, robot, state, events, publishers, map_dir)
+                    mapper = _start_mapping(
+                        tg, bus, robot, state, events, publishers, map_dir, resume
+                    )
                     if mission is not None:
                         start_mission(
                             tg, bus, clock, robot, state, events, publish, mapper, arm, mission,
@@ -300,8 +306,10 @@ def _start_mapping(
     events: EventLog,
     publishers: list[Publisher[Any]],
     map_dir: Path | None,
+    resume: ResumePoint | None = None,
 ) -> MappingTask:
-    """SLAM on the scans, sharing the fusion task's estimator (scan matches correct it)."""
+    """SLAM on the scans, sharing the fusion task's estimator (scan matches correct it);
+    ``resume``: restored from a run that died (it puts the estimator at its pose)."""
     assert state.estimator is not None
     mapping = MappingTask(
         state.estimator,
@@ -312,6 +320,7 @@ def _start_mapping(
         bus=bus,
         events=events,
         map_dir=map_dir,
+        resume=resume,
     )
     tg.create_task(mapping.run(), name="mapping")
     return mapping

@@ -101,7 +101,12 @@ def test_robot_moves_the_commanded_distance_and_sensors_advance(
     assert right == pytest.approx(travelled, abs=0.01)
     imu = run.of("imu")
     assert len(imu) >= 0.9 * 6.0 * robot.rates.imu_hz
-    assert all(b.stamp_s > a.stamp_s for a, b in itertools.pairwise(imu))
+    disordered = [
+        (a.stamp_s, b.stamp_s) for a, b in itertools.pairwise(imu) if b.stamp_s <= a.stamp_s
+    ]
+    assert not disordered, (
+        f"{len(disordered)} of {len(imu)} IMU stamps not increasing: {disordered[:5]}"
+    )
     assert np.mean([s.accel_m_s2[2] for s in imu]) == pytest.approx(9.81, abs=0.05)
     scans = run.of("scan")
     assert len(scans) >= 0.9 * 6.0 * robot.laser.rate_hz

@@ -56,5 +56,7 @@ def test_a_crash_mid_run_leaves_complete_snapshot_files(
         assert png.size[0] >= pgm.shape[1] and png.size[1] >= pgm.shape[0]
     assert (pgm == 0).sum() > 100  # the room's walls, occupied
     # whatever the kill interrupted is a temporary file beside them, never a target
-    others = {p.name for p in tmp_path.iterdir()} - {"map.pgm", "map.yaml", "map.png"}
-    assert all(name.startswith(".map.") and name.endswith(".tmp") for name in others)
+    # (beside the SLAM state a restart resumes from: tests/test_resume.py)
+    targets = {"map.pgm", "map.yaml", "map.png", "slam-state.npz", "slam-pose.json"}
+    others = {p.name for p in tmp_path.iterdir()} - targets
+    assert all(name.startswith((".map.", ".slam-")) and name.endswith(".tmp") for name in others)

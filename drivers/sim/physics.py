@@ -440,6 +440,24 @@ class SimWorld:
         """Pose of base_link in the world frame."""
         return self.pose
 
+    def place_in_map(self, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Put the robot, at rest, at a pose in the map frame (relative to the world's
+        start pose, which stays the map's origin): a simulated restart carries on where
+        the run that died left the robot."""
+        if not all(math.isfinite(v) for v in (x_m, y_m, yaw_rad)):
+            raise ValueError(f"cannot place the robot at ({x_m}, {y_m}, {yaw_rad})")
+        start = self.start_pose
+        c, s = math.cos(start.yaw), math.sin(start.yaw)
+        self.pose = Pose2D(
+            start.x + c * x_m - s * y_m,
+            start.y + s * x_m + c * y_m,
+            wrap_angle(start.yaw + yaw_rad),
+        )
+        self.wheel_command_m_s = self.wheel_speed_m_s = (0.0, 0.0)
+        self._velocity_world_m_s = (0.0, 0.0)
+        self._moved_m = self._turned_rad = 0.0
+        self._clearance_m = self._inspect(self.pose)[1]
+
     def pose_in_map(self) -> Pose2D:
         """Pose relative to the start pose (the map frame: x forward, y left at start)."""
         start = self.start_pose

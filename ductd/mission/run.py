@@ -21,10 +21,12 @@ from ..bus.session import Bus, Publisher
 from ..config import RobotConfig
 from ..nav.config import NavConfig
 from ..nav.navigator import Navigator
+from ..slam.grid import OccupancyGrid
 from ..tasks.arm import ArmControl
 from ..tasks.mapping import MappingTask
 from ..tasks.mission import Explorer, MissionInputs, MissionSettings, MissionTask
 from ..tasks.state import DaemonState, EventLog
+from .resumed import remember_across_restarts
 from .trace import Pose, TrajectoryTrace, trace_trajectory
 
 EXPLORERS = ("mapedge", "frontier")
@@ -37,6 +39,10 @@ class MissionOptions:
     nav: NavConfig | None = None  # default: NavConfig.for_robot(robot)
     truth: Callable[[], Pose] | None = None  # simulation: the true pose, map frame
     trace_hz: float = 5.0
+    # studies (``ductd bench resolution``): what the mission reads instead of the SLAM grid
+    # (a view of it at another resolution), and a wrapper round the explorer (timing it)
+    map_view: Callable[[OccupancyGrid], OccupancyGrid] | None = None
+    wrap_explorer: Callable[[Explorer], Explorer] | None = None
     # filled in by the run
     task: MissionTask | None = None
     mapping: MappingTask | None = None
@@ -84,13 +90,18 @@ def start_mission(
     def on_end(outcome: str) -> None:
         shutdown.set()
 
+    explorer = make_explorer(options.explorer, nav_config)
+    if options.wrap_explorer is not None:
+        explorer = options.wrap_explorer(explorer)
+    view = options.map_view
+
     task = MissionTask(
         clock=clock,
         spec=robot.spec,
         estimator=state.estimator,
-        grid=lambda: mapping.keeper.grid,
+        grid=(lambda: view(mapping.keeper.grid)) if view else (lambda: mapping.keeper.grid),
         navigator=navigator,
-        explorer=make_explorer(options.explorer, nav_config),
+        explorer=explorer,
         inputs=inputs,
         arm=arm,
         cmd_pub=publish(topics.CMD_VEL),
@@ -100,7 +111,9 @@ def start_mission(
         commands=CommandServer(bus.session, robot.robot_id),
         settings=options.settings,
         on_end=on_end,
+        hold=mapping.motion_hold,
     )
+    remember_across_restarts(task, mapping, clock.now())
     options.task = task
     options.mapping = mapping
     tg.create_task(task.run(), name="mission")

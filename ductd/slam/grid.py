@@ -100,6 +100,33 @@ class OccupancyGrid:
         out._tiles = {key: tile.copy() for key, tile in self._tiles.items()}
         return out
 
+    def tile_arrays(self) -> tuple[npt.NDArray[np.int64], F32Array]:
+        """Every tile, for saving: keys ``(t, 2)`` (tile x, tile y) and the log-odds
+        ``(t, TILE_CELLS, TILE_CELLS)`` (copies, ``[iy, ix]`` within a tile)."""
+        keys = sorted(self._tiles)
+        if not keys:
+            empty = np.zeros((0, TILE_CELLS, TILE_CELLS), dtype=np.float32)
+            return np.zeros((0, 2), dtype=np.int64), empty
+        return np.array(keys, dtype=np.int64), np.stack([self._tiles[k] for k in keys])
+
+    @classmethod
+    def from_tile_arrays(
+        cls, config: GridConfig, keys: npt.ArrayLike, tiles: npt.ArrayLike
+    ) -> OccupancyGrid:
+        """The grid ``tile_arrays`` saved (copies of the cells); shapes are checked."""
+        key_rows = np.asarray(keys, dtype=np.int64).reshape(-1, 2)
+        cells = np.asarray(tiles, dtype=np.float32)
+        if cells.shape != (key_rows.shape[0], TILE_CELLS, TILE_CELLS):
+            raise ValueError(
+                f"{key_rows.shape[0]} tile keys need cells of shape "
+                f"({key_rows.shape[0]}, {TILE_CELLS}, {TILE_CELLS}), got {cells.shape}"
+            )
+        grid = cls(config)
+        grid._tiles = {(int(k[0]), int(k[1])): cells[i].copy() for i, k in enumerate(key_rows)}
+        if len(grid._tiles) != key_rows.shape[0]:
+            raise ValueError("duplicate tile keys")
+        return grid
+
     def drop_tiles_beyond(self, centre_xy: npt.ArrayLike, radius_m: float) -> int:
         """Forget the tiles whose centre is farther than ``radius_m``; returns how many."""
         cx, cy = (float(v) for v in np.asarray(centre_xy, dtype=np.float64)[:2])

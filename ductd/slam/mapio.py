@@ -30,8 +30,12 @@ PGM_FREE = 254
 PGM_UNKNOWN = 205
 
 
-def atomic_write_bytes(path: Path | str, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that it is either the old or the new content."""
+def atomic_write_bytes(path: Path | str, data: bytes, *, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` so that it is either the old or the new content.
+
+    ``fsync`` false skips both fsyncs: still atomic for readers and against a killed
+    process (the page cache outlives it), not against a power cut (the simulation's
+    frequent state files)."""
     target = Path(path)
     folder = target.parent
     folder.mkdir(parents=True, exist_ok=True)
@@ -41,12 +45,14 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
-            os.fsync(handle.fileno())
+            if fsync:
+                os.fsync(handle.fileno())
         os.replace(tmp_name, target)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
-    _fsync_folder(folder)
+    if fsync:
+        _fsync_folder(folder)
 
 
 def _fsync_folder(folder: Path) -> None:

@@ -34,6 +34,10 @@ The local grid forgets tiles far from the robot (``local_keep_m``), so its size 
 matching cost stay bounded; the full map is built from all keyframes at their corrected
 poses on demand (``build_map``). Every scan's pose is stored relative to its keyframe,
 so the whole trajectory follows the corrections (``trajectory``).
+
+``export_state`` / ``restore_state`` carry the keyframes, the pose graph, the trajectory
+and the local grid over a restart of the daemon (``ductd/slam/statefile.py`` saves them),
+so a restarted ``Slam`` maps on in the same frame and closes loops against the old part.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ from .matcher import (
     correlative_search,
     match_scan,
 )
-from .posegraph import LOOP, PoseGraph
+from .posegraph import LOOP, Edge, PoseGraph
 from .se2 import between, compose, inverse, rotate_covariance, transform_points, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
@@ -228,6 +232,31 @@ class SlamStats:
     loops_pruned: int = 0
     corrections: int = 0  # optimised graphs applied
     local_rebuilds: int = 0
+
+
+@dataclass(frozen=True)
+class SlamExport:
+    """What a ``Slam`` needs to carry on after a restart (``Slam.export_state``,
+    ``Slam.restore_state``; saved by ``ductd/slam/statefile.py``).
+
+    Taken on the mapping task's thread, so it is cheap: the keyframes, edges and per-scan
+    rows are immutable once made and are shared, not copied (the lists are shallow
+    copies); the local grid and the node poses are copies. In-flight loop-closure work
+    (queued candidates, a correction waiting for its local grid) is not part of it: the
+    loop edges already accepted are, and ``loop_edges_pending`` says an optimisation was
+    still due, so a restored ``Slam`` optimises again at its next loop step.
+    """
+
+    keyframes: list[Keyframe]
+    node_poses: FloatArray  # (n, 3), node k = keyframe k
+    edges: list[Edge]
+    scan_stamps: list[float]
+    scan_keyframe: list[int]
+    scan_relative: list[FloatArray]  # (3,) each: the scan's pose in its keyframe's frame
+    local: OccupancyGrid
+    travel_m: float
+    last_pose: FloatArray | None
+    loop_edges_pending: bool
 
 
 @dataclass
@@ -563,6 +592,71 @@ class Slam:
         # the edge's error is expressed in the frame of the measured pose
         info = rotate_covariance(info, -float(refined.pose[2])) * cfg.loop_information_scale
         return z, 0.5 * (info + info.T)
+
+    # -- saving and restoring (a restart carries on in the same map frame) -------------
+
+    def export_state(self) -> SlamExport:
+        """A consistent copy of what ``restore_state`` needs (see ``SlamExport``)."""
+        pending = self._pending is not None or self._loop_edges_added
+        return SlamExport(
+            keyframes=list(self.keyframes),
+            node_poses=self.graph.poses,
+            edges=list(self.graph.edges),
+            scan_stamps=list(self._stamps),
+            scan_keyframe=list(self._scan_keyframe),
+            scan_relative=list(self._scan_relative),
+            local=self.local.copy(),
+            travel_m=self._travel_m,
+            last_pose=None if self._last_pose is None else self._last_pose.copy(),
+            loop_edges_pending=pending,
+        )
+
+    @property
+    def scan_count(self) -> int:
+        """Scans in the trajectory so far."""
+        return len(self._stamps)
+
+    def poses_since(self, first: int) -> FloatArray:
+        """Corrected poses (m, 3) of the scans ``first ..`` (the end of the trajectory)."""
+        first = max(first, 0)
+        if first >= len(self._stamps):
+            return np.zeros((0, 3))
+        nodes = np.array(self._scan_keyframe[first:])
+        return compose(self.graph.poses[nodes], np.array(self._scan_relative[first:]))
+
+    def restore_state(self, state: SlamExport) -> None:
+        """Carry on from ``state`` (a fresh ``Slam`` only): keyframes, pose graph, the
+        trajectory, the local grid. Checks that the pieces fit together."""
+        if self.keyframes or self._stamps:
+            raise ValueError("restore_state needs a Slam that has not processed any scan")
+        n = len(state.keyframes)
+        poses = np.asarray(state.node_poses, dtype=np.float64).reshape(-1, 3)
+        if poses.shape[0] != n or any(kf.node != k for k, kf in enumerate(state.keyframes)):
+            raise ValueError(f"{poses.shape[0]} node poses for {n} keyframes (node k = keyframe k)")
+        m = len(state.scan_stamps)
+        if not (len(state.scan_keyframe) == len(state.scan_relative) == m):
+            raise ValueError("scan stamps, keyframes and relative poses differ in length")
+        if m and not all(0 <= k < n for k in state.scan_keyframe):
+            raise ValueError("a scan refers to a keyframe that does not exist")
+        graph = PoseGraph()
+        for pose in poses:
+            graph.add_node(pose)
+        for edge in state.edges:
+            graph.add_edge(edge.i, edge.j, edge.measurement, edge.information, edge.kind)
+        self.graph = graph
+        self.keyframes = list(state.keyframes)
+        self._stamps = [float(t) for t in state.scan_stamps]
+        self._scan_keyframe = [int(k) for k in state.scan_keyframe]
+        self._scan_relative = [
+            np.asarray(r, dtype=np.float64).reshape(3) for r in state.scan_relative
+        ]
+        self.local = state.local.copy()
+        self._field = None
+        self._scans_since_field = 0
+        self._travel_m = float(state.travel_m)
+        self._last_pose = None if state.last_pose is None else np.array(state.last_pose, float)
+        self._loop_edges_added = bool(state.loop_edges_pending)
+        self.stats.keyframes = n
 
     # -- the map -----------------------------------------------------------------------
 

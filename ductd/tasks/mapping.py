@@ -13,6 +13,18 @@ a copy of the map (atomic files: a crash leaves the previous complete snapshot),
 final map, trajectory and ``poses.txt`` when the task ends (the daemon stopping cancels
 it). The time each scan takes is counted: ``slam_scan_max_us``, ``slam_scan_p95_us``
 (over the last ``TIMING_WINDOW`` scans) and ``slam_scans_over_25ms``.
+
+**Resuming after a restart.** With the snapshots the writer also saves the SLAM state
+(``slam-state.npz`` and its keyframe chunks, ``ductd/slam/statefile.py``) and, every
+``pose_period_s`` (half a second), the fused pose (``slam-pose.json``), so a daemon
+that died can carry on in the same map frame. Handed a ``ResumePoint``
+(``ductd/slam/resume.py``) the task restores the SLAM (keyframes, pose graph,
+trajectory, local grid) and the live map, puts the fusion EKF at the saved pose, and
+holds the motors (``motion_hold``, read by the mission) until the first scans are
+relocalised against the restored map. A confident match moves the EKF there and
+mapping goes on; after ``attempts`` refused matches the hold stays for good, the alarm
+is set (``faulted``) and nothing more is mapped or saved (the saved state stays as it
+was, for a later attempt).
 """
 
 from __future__ import annotations
@@ -21,9 +33,11 @@ import collections
 import logging
 import math
 import time
+from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -36,10 +50,12 @@ from ..bus.session import Bus, Publisher, Subscription
 from ..fusion.estimator import PoseEstimator
 from ..slam.grid import OccupancyGrid
 from ..slam.mapio import SnapshotWriter, atomic_write_bytes, write_map
-from ..slam.pipeline import ScanOutcome, Slam, SlamConfig
+from ..slam.pipeline import ScanOutcome, Slam, SlamConfig, scan_points
 from ..slam.prior import EstimatorPrior
 from ..slam.replay import default_config, poses_text
+from ..slam.resume import Relocalisation, RelocaliseConfig, ResumePoint, relocalise
 from ..slam.se2 import compose, transform_points
+from ..slam.statefile import RunFacts, SlamSnapshot, StateWriter
 from .state import DaemonState, EventLog
 
 log = logging.getLogger(__name__)
@@ -54,12 +70,15 @@ MAX_EXTENT_M = 5_000.0
 TIMING_WINDOW = 1000
 #: A scan taking longer than this is counted in ``slam_scans_over_25ms``.
 SLOW_SCAN_S = 0.025
+#: The pose file carries at most this many poses since the last state file.
+MAX_RECENT_POSES = 600
 
 
 @dataclass(frozen=True)
 class MappingSettings:
     publish_period_s: float = 2.0  # the map topic, in daemon seconds
-    snapshot_period_s: float = 10.0  # map files in map_dir, in daemon seconds
+    snapshot_period_s: float = 10.0  # map files and the SLAM state in map_dir, daemon s
+    pose_period_s: float = 0.5  # slam-pose.json in map_dir, in daemon seconds
     png_scale: int = 2
 
 
@@ -100,6 +119,12 @@ class MapKeeper:
     @property
     def rebuilding(self) -> bool:
         return self._next is not None
+
+    def restore(self, grid: OccupancyGrid) -> None:
+        """The live map saved with the SLAM state, which holds every keyframe so far."""
+        self.grid = grid
+        self._inserted = len(self.slam.keyframes)
+        self._next = None
 
     def update(self, outcome: ScanOutcome) -> None:
         count = len(self.slam.keyframes)
@@ -182,7 +207,10 @@ class MappingTask:
         config: SlamConfig | None = None,
         map_dir: Path | None = None,
         settings: MappingSettings | None = None,
+        resume: ResumePoint | None = None,
+        relocalisation: RelocaliseConfig | None = None,
     ) -> None:
+        self.estimator = estimator
         self.prior = EstimatorPrior(estimator)
         self.slam = Slam(config or default_config("urg"), self.prior)
         self.keeper = MapKeeper(self.slam)
@@ -204,9 +232,96 @@ class MappingTask:
         )
         self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="map-snapshot")
         self._snapshot: Future[bool] | None = None
+        self._pose_writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="slam-pose")
+        self._pose_write: Future[None] | None = None
+        self._last_pose_s: float | None = None
+        self._state_scans = 0  # scans in the trajectory of the last state file
         self.scan_seconds: collections.deque[float] = collections.deque(maxlen=TIMING_WINDOW)
+        self.resume = resume
+        self.relocalisation_config = relocalisation or RelocaliseConfig()
+        self.relocalisation_attempts = 0
+        self.relocalisation: Relocalisation | None = None  # the last attempt's
+        self._hold: str | None = None
+        #: What the mission found, saved with the pose (set by the mission's glue).
+        self.hazard_source: Callable[[], Iterable[tuple[str, float, float, str]]] | None = None
+        known = resume.snapshot.chunk_digests if resume is not None else ()
+        self._states = StateWriter(map_dir, known) if map_dir is not None else None
+        if resume is not None:
+            self._restore(resume)
         if bus is not None:
             bus.queryable(topics.MAP, lambda: self.latest)
+
+    # -- resuming ----------------------------------------------------------------------
+
+    def motion_hold(self) -> str | None:
+        """Why the robot must not move yet (``None``: it may): relocalising after a
+        restart, or a relocalisation that failed."""
+        return self._hold
+
+    def _restore(self, point: ResumePoint) -> None:
+        """The saved SLAM and live map; the EKF at the saved pose, widened to the search
+        window (it is only a guess until relocalised)."""
+        self.slam.restore_state(point.snapshot.slam)
+        self._state_scans = self.slam.scan_count
+        self.keeper.restore(point.snapshot.map_grid)
+        cfg = self.relocalisation_config
+        guess = np.diag([cfg.half_xy_m**2, cfg.half_xy_m**2, cfg.half_theta_rad**2]) / 4.0
+        self.estimator.ekf.reset_pose(point.centre, guess)
+        self._hold = "relocalising after a restart"
+        self.state.counters["resume_restored"] += 1
+        self._emit("info", f"resuming {point.describe()}; relocalising, motors held")
+
+    def _relocalise(self, scan: LaserScan) -> bool:
+        """One relocalisation attempt on ``scan``; whether mapping may go on with it."""
+        assert self.resume is not None
+        cfg = self.slam.config
+        points = scan_points(
+            np.asarray(scan.ranges_m, dtype=np.float64),
+            scan_angles(scan),
+            self.laser_pose,
+            cfg.min_range_m,
+            cfg.max_range_m,
+        )
+        centre = self.resume.centre
+        found = relocalise(
+            self.keeper.grid,
+            points,
+            centre,
+            cfg,
+            self.relocalisation_config,
+            along_free_ok=self.resume.fresh,
+            saved_covariance=self.resume.facts.covariance,
+        )
+        self.relocalisation_attempts += 1
+        self.relocalisation = found
+        if found.ok:
+            self.estimator.ekf.reset_pose(found.pose, found.covariance)
+            self._hold = None
+            self.state.counters["resume_relocalised"] += 1
+            moved_m, turn_rad = found.moved_from(centre)
+            x, y, yaw = found.pose
+            self._emit(
+                "info",
+                f"resume: relocalised at ({x:.3f}, {y:.3f}, {math.degrees(yaw):.1f}°), "
+                f"{moved_m:.2f} m and {math.degrees(turn_rad):.0f}° from the saved pose "
+                f"({found.reason}); carrying on",
+            )
+            return True
+        self.state.counters["resume_refused_matches"] += 1
+        if self.relocalisation_attempts < self.relocalisation_config.attempts:
+            self._emit("warning", f"resume: relocalisation attempt refused: {found.reason}")
+            return False
+        self._hold = f"relocalisation after a restart failed: {found.reason}"
+        if self.state.alarm is None:
+            self.state.alarm = "faulted"
+        self._emit("error", f"resume: {self._hold}; the motors stay stopped")
+        return False
+
+    def _emit(self, level: Literal["info", "warning", "error"], message: str) -> None:
+        if self.events is not None:
+            self.events.emit(level, "mapping", message)
+        else:
+            getattr(log, level)("mapping: %s", message)
 
     async def run(self) -> None:
         try:
@@ -215,6 +330,7 @@ class MappingTask:
         finally:
             self.wait_for_snapshot()
             self._writer.shutdown(wait=True)
+            self._pose_writer.shutdown(wait=True)
             if self.map_dir is not None:
                 self.write_final()
 
@@ -224,6 +340,12 @@ class MappingTask:
             self._timed(time.perf_counter() - start)
 
     def _process(self, scan: LaserScan) -> bool:
+        if self._hold is not None:
+            if self.relocalisation_attempts >= self.relocalisation_config.attempts:
+                return False  # failed for good: nothing is mapped at a pose not known
+            self._publish_due(scan.stamp_s)
+            if not self._relocalise(scan):
+                return False
         ranges = np.asarray(scan.ranges_m, dtype=np.float64)
         predicted, _ = self.prior.predict(scan.stamp_s)
         if not np.all(np.isfinite(predicted)) or np.hypot(*predicted[:2]) > MAX_EXTENT_M:
@@ -250,14 +372,17 @@ class MappingTask:
             self.events.emit(
                 "info", "mapping", f"loop closed: map moved {outcome.map_shift_m:.2f} m, rebuilding"
             )
-        stamp = scan.stamp_s
-        last = self._last_publish_s
-        if last is None or stamp - last >= self.settings.publish_period_s:
-            self.latest = self.keeper.message(stamp)
-            self.map_pub.put(self.latest)
-            self._last_publish_s = stamp
-        self._maybe_snapshot(stamp)
+        self._publish_due(scan.stamp_s)
+        self._maybe_snapshot(scan.stamp_s)
+        self._maybe_save_pose(scan.stamp_s)
         return True
+
+    def _publish_due(self, stamp_s: float) -> None:
+        last = self._last_publish_s
+        if last is None or stamp_s - last >= self.settings.publish_period_s:
+            self.latest = self.keeper.message(stamp_s)
+            self.map_pub.put(self.latest)
+            self._last_publish_s = stamp_s
 
     def _timed(self, seconds: float) -> None:
         self.scan_seconds.append(seconds)
@@ -280,7 +405,58 @@ class MappingTask:
                 return
             self._snapshot_finished(self._snapshot)
         grid, trajectory = self.keeper.grid.copy(), self.trajectory_xy().copy()
-        self._snapshot = self._writer.submit(writer.maybe_write, stamp_s, grid, trajectory)
+        state = SlamSnapshot(self.facts(stamp_s), self.slam.export_state(), grid)
+        self._state_scans = self.slam.scan_count  # the pose file carries the poses after
+        self._snapshot = self._writer.submit(self._write_snapshot, stamp_s, grid, trajectory, state)
+
+    def _write_snapshot(
+        self, stamp_s: float, grid: OccupancyGrid, trajectory: FloatArray, state: SlamSnapshot
+    ) -> bool:
+        """On the writer thread: the map files, then the SLAM state."""
+        assert self._snapshots is not None and self._states is not None
+        self._snapshots.maybe_write(stamp_s, grid, trajectory)
+        self._states.write_state(state)
+        return True
+
+    def facts(self, stamp_s: float, *, recent: bool = False) -> RunFacts:
+        """The fused pose and the mission's state, for the state and pose files;
+        ``recent``: with the trajectory since the last state file (the pose file: the
+        floor driven since, ``ductd/mission/resumed.py``)."""
+        pose = self.estimator.poses.map
+        first = max(self._state_scans, self.slam.scan_count - MAX_RECENT_POSES)
+        return RunFacts(
+            stamp_s=stamp_s,
+            pose=np.array([pose.x_m, pose.y_m, pose.yaw_rad]),
+            covariance=np.array(pose.covariance, dtype=np.float64),
+            mission_mode=self.state.mode,
+            mission_outcome=self.state.outcome,
+            keyframes=len(self.slam.keyframes),
+            hazards=tuple(self.hazard_source()) if self.hazard_source is not None else (),
+            recent_poses=self.slam.poses_since(first) if recent else np.zeros((0, 3)),
+        )
+
+    def _maybe_save_pose(self, stamp_s: float) -> None:
+        """``slam-pose.json`` every ``pose_period_s``, on its own thread (never queued
+        behind a snapshot)."""
+        if self._states is None:
+            return
+        last = self._last_pose_s
+        if last is not None and stamp_s - last < self.settings.pose_period_s:
+            return
+        if self._pose_write is not None:
+            if not self._pose_write.done():
+                return
+            self._pose_written(self._pose_write)
+        self._last_pose_s = stamp_s
+        facts = self.facts(stamp_s, recent=True)
+        self._pose_write = self._pose_writer.submit(self._states.write_pose, facts)
+
+    def _pose_written(self, future: Future[None]) -> None:
+        self._pose_write = None
+        error = future.exception()
+        if error is not None:
+            self.state.counters["slam_pose_errors"] += 1
+            self._emit("warning", f"pose file failed: {error}")
 
     def _snapshot_finished(self, future: Future[bool]) -> None:
         self._snapshot = None
@@ -304,12 +480,26 @@ class MappingTask:
         return self.slam.trajectory()[1][:, :2]
 
     def write_final(self) -> None:
-        """The final map (after a last optimisation), its PNG with the path, ``poses.txt``."""
+        """The final map (after a last optimisation), its PNG with the path, ``poses.txt``,
+        and the SLAM state as it ends. Not while held by a relocalisation: the files of
+        the run it was to resume stay as they were."""
         assert self.map_dir is not None
+        if self._hold is not None:
+            log.warning("mapping: not relocalised, %s left as it was", self.map_dir)
+            return
+        if self._pose_write is not None:
+            wait([self._pose_write])
+            self._pose_written(self._pose_write)
         self.slam.finish()
         stamps, poses = self.slam.trajectory()
         write_map(
             self.map_dir, self.slam.build_map(), poses[:, :2], png_scale=self.settings.png_scale
         )
         atomic_write_bytes(self.map_dir / "poses.txt", poses_text(stamps, poses).encode())
+        if self._states is not None and stamps.size:
+            facts = self.facts(float(stamps[-1]))
+            self._states.write_state(
+                SlamSnapshot(facts, self.slam.export_state(), self.keeper.grid)
+            )
+            self._states.write_pose(facts)
         log.info("mapping: final map written to %s", self.map_dir)

@@ -135,6 +135,7 @@ class MissionTask:
         commands: CommandServer | None = None,
         settings: MissionSettings | None = None,
         on_end: Callable[[str], None] | None = None,
+        hold: Callable[[], str | None] | None = None,
     ) -> None:
         self.clock = clock
         self.spec = spec
@@ -151,6 +152,7 @@ class MissionTask:
         self.commands = commands
         self.settings = settings or MissionSettings()
         self.on_end = on_end
+        self.hold = hold  # a reason the robot must not move yet (relocalising), or None
         self.behaviour = fsm.Behaviour()
         self.record = MissionRecord()
         self.energy = EnergyModel(
@@ -193,6 +195,10 @@ class MissionTask:
     def tick(self, now_s: float) -> None:
         pose = self._pose()
         self._take_commands(now_s)
+        if self.hold is not None and self.hold() is not None:
+            self._send_velocity(0.0, 0.0)  # e.g. not relocalised after a restart
+            self._publish_state(now_s)
+            return
         self._feed_navigator(now_s, pose)
         self._check_battery(now_s, pose)
         b = self.behaviour
