@@ -297,6 +297,7 @@ def test_the_robot_stops_before_every_hole_at_peak_speed(
 
 def test_a_remote_operator_is_stopped_at_the_hole_too(zenoh_endpoint: str, short_tmp: Path) -> None:
     """The same from a second Zenoh session over a socket, on a paced clock."""
+    time_scale = 5.0
     trace = short_tmp / "motors.trace"
     run = run_sim(
         WORLDS / "hazard_hole.toml",
@@ -305,7 +306,7 @@ def test_a_remote_operator_is_stopped_at_the_hole_too(zenoh_endpoint: str, short
         drive=forward(PEAK_M_S),
         slip=STEADY,
         motor_trace=trace,
-        time_scale=5.0,
+        time_scale=time_scale,
     )
     assert run.result.outcome == "duration" and run.result.counters["sim_fall"] == 0
     hole = load_world(WORLDS / "hazard_hole.toml").holes[0]
@@ -314,7 +315,9 @@ def test_a_remote_operator_is_stopped_at_the_hole_too(zenoh_endpoint: str, short
     ]
     assert _margin_m(hole, truth) > 0.05
     _, latency_s = _stop_latency_s(run.of("floor"), trace)
-    assert latency_s <= FLOOR_PERIOD_S + TRACE_EPS_S
+    # a paced clock keeps running while the loop is busy, up to its lag limit (wall s)
+    # before it slows down: the fast-forward tests above hold the exact figure
+    assert latency_s <= FLOOR_PERIOD_S + SimClock.MAX_LAG_S * time_scale + TRACE_EPS_S
 
 
 # --------------------------------------------------------------------------- contacts, bars
