@@ -101,9 +101,7 @@ def test_robot_moves_the_commanded_distance_and_sensors_advance(
     assert right == pytest.approx(travelled, abs=0.01)
     imu = run.of("imu")
     assert len(imu) >= 0.9 * 6.0 * robot.rates.imu_hz
-    disordered = [
-        (a.stamp_s, b.stamp_s) for a, b in itertools.pairwise(imu) if b.stamp_s <= a.stamp_s
-    ]
+    disordered = [(a, b) for a, b in itertools.pairwise(imu) if b.stamp_s <= a.stamp_s]
     assert not disordered, (
         f"{len(disordered)} of {len(imu)} IMU stamps not increasing: {disordered[:5]}"
     )

@@ -136,6 +136,7 @@ class SampleStream(Generic[SampleT]):
         self._garbage = garbage
         self.is_open = False
         self.closed = False
+        self._last_stamp_s: float | None = None
 
     def open(self) -> None:
         self.is_open = True
@@ -162,7 +163,13 @@ class SampleStream(Generic[SampleT]):
                 raise self.faults.error()
             if fault.drop:
                 continue
-            sample = self._measure(self.clock.now())
+            now_s = self.clock.now()
+            if self._last_stamp_s is not None and now_s <= self._last_stamp_s:
+                # the pacer can wake twice in one simulated instant (seen under load on a
+                # paced clock); a sensor samples at its own rate, never twice at once
+                continue
+            self._last_stamp_s = now_s
+            sample = self._measure(now_s)
             if fault.delay_s > 0.0:
                 await self.clock.sleep(fault.delay_s)
                 sample = restamped(sample, self.clock.now())
