@@ -59,6 +59,7 @@ import numpy.typing as npt
 from scipy.ndimage import binary_dilation, distance_transform_edt
 from scipy.spatial import cKDTree
 
+from ..slam.se2 import transform_points
 from .config import NavConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -869,12 +870,7 @@ class LocalCostmap:
         v = self._voxels
         if not len(v.keys):
             return
-        x, y, yaw = correction
-        c, s = math.cos(yaw), math.sin(yaw)
-        moved = np.column_stack(
-            [x + c * v.xy[:, 0] - s * v.xy[:, 1], y + s * v.xy[:, 0] + c * v.xy[:, 1]]
-        )
-        self._voxels = _merge_voxels(moved, v.weight, v.stamp_s)
+        self._voxels = _merge_voxels(transform_points(correction, v.xy), v.weight, v.stamp_s)
         self._tree = None
 
     def nearest_point_m(self, xy: npt.ArrayLike) -> FloatArray:

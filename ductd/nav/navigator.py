@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from ..slam.se2 import transform_points
 from .config import NavConfig
 from .controller import Command, PathFollower, wrap
 from .costmap import (
@@ -233,10 +234,7 @@ class Navigator:
         against them could hit the real ones), and the path is planned again."""
         self.local.move_frame(correction)
         if self._pose is not None:
-            x, y, yaw = correction
-            px, py = self._pose[0], self._pose[1]
-            c, s = math.cos(yaw), math.sin(yaw)
-            self.local.build((x + c * px - s * py, y + s * px + c * py))
+            self.local.build(transform_points(correction, self._pose[:2])[0])
         self._next_replan_s = -math.inf
 
     def mark_hazard(
