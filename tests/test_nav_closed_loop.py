@@ -69,3 +69,46 @@ def test_turning_into_a_branch_as_narrow_as_the_main_duct() -> None:
         outcome = loop.run_goal(goal, reachable=True, timeout_s=200.0)
         assert outcome.status == "succeeded", (goal, outcome.reason)
         assert outcome.collisions == 0 and outcome.falls == 0
+
+
+WIDE_DUCT = """
+name = "wide_{kind}"
+[start]
+x = 0.3
+y = 0.0
+yaw = 0.0
+[[duct]]
+points = [[0.0, 0.0], [3.0, 0.0]]
+width = 0.60
+{hazard}
+"""
+HAZARDS = {
+    "bump": "[[bump]]\npolygon = [[1.5, -0.3], [1.6, -0.3], [1.6, 0.3], [1.5, 0.3]]\nheight = 0.04",
+    "bar": "[[bar]]\nfrom = [1.5, -0.3]\nto = [1.5, 0.3]\nbottom = 0.05",
+}
+
+
+@pytest.mark.parametrize("kind", sorted(HAZARDS))
+def test_a_hazard_across_a_wide_duct_ends_the_duct(kind: str) -> None:
+    """A bump or low bar across a 0.60 m duct, met on the way to a goal beyond it: the
+    arm's first contact is marked across the whole duct, so the goal fails with "no path"
+    at once (a single disc sent the robot round it into the same obstacle, until it
+    wedged with its swept circle against the mark), and the robot then drives back."""
+    from drivers.sim.world import parse_world
+
+    from .navsim import ClosedLoop
+
+    world = parse_world(WIDE_DUCT.format(kind=kind, hazard=HAZARDS[kind]))
+    loop = ClosedLoop(world, seed=2)
+    beyond = loop.run_goal((1.7, 0.12), reachable=False, timeout_s=150.0)
+    assert beyond.status == "failed", beyond.reason
+    assert "no path" in beyond.reason
+    assert beyond.collisions == 0 and beyond.falls == 0
+    stamps = sorted({h.stamp_s for h in loop.navigator.hazards.hazards})
+    assert stamps, "the arm met nothing"
+    assert stamps[-1] - stamps[0] < 1.0, f"the robot met the {kind} again at {stamps}"
+    spans = [h.y for h in loop.navigator.hazards.hazards]
+    assert max(spans) - min(spans) > 0.4, "not marked across the duct"
+    back = loop.run_goal((0.1, -0.05), reachable=True, timeout_s=150.0)
+    assert back.status == "succeeded", back.reason
+    assert back.collisions == 0 and back.falls == 0

@@ -123,6 +123,15 @@ class NavConfig(BaseModel):
             "trapdoors span the duct: the section becomes a dead end)"
         ),
     )
+    contact_spans_duct: bool = Field(
+        True,
+        description=(
+            "a bump, a low bar or a bumper contact at the arm tip (not a laser-seen wall) "
+            "is marked across the duct, wall to wall, as holes are (bars hang across "
+            "ducts and bumps lie across them: a single disc would send the robot round it, "
+            "into the same obstacle a few centimetres aside)"
+        ),
+    )
     contact_radius_m: float = Field(
         0.06, ge=0.0, le=0.5, description="lethal disc marked at a bumper contact or low bar"
     )

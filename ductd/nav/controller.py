@@ -27,7 +27,10 @@ Each ``PathFollower.compute`` call (one control cycle) does, on the current path
      to a junction);
    - a forward arc that does not fit with the heading off: straighten up on the spot if
      that turn fits, else stop with ``needs_turn``;
-   - next to the goal, if it lies nearly on the heading line: creep straight onto it.
+   - next to the goal, if it lies nearly on the heading line: creep straight onto it;
+   - whenever the above ends blocked: an *escape* (``escape.find_escape``), the turn in
+     place and short straight leg (backwards only over driven floor) that fits and ends
+     nearest the target, carried out to its end unless it blocks in turn.
 5. Speed: peak ``max_speed_m_s``, reduced on tight arcs (turn-rate limit), with the heading
    error, near obstacles (body clearance below ``slow_clearance_m``) and near the goal.
 6. Safety: the commanded arc is rolled out for ``collision_horizon_s`` and the footprint's
@@ -45,6 +48,7 @@ millisecond per cycle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +56,7 @@ import numpy.typing as npt
 
 from .config import NavConfig
 from .costmap import COST_LETHAL, Costmap
+from .escape import Escape, find_escape
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -70,6 +75,10 @@ NO_TURN_RADIUS_M = 0.04
 TURN_CONTINUE_RAD = 0.3
 #: Heading step at which in-place turns are checked footprint by footprint.
 TURN_CHECK_STEP_RAD = 0.1
+#: An escape manoeuvre not finished in this long is dropped.
+ESCAPE_TIMEOUT_S = 20.0
+#: An escape's straight leg ends this close to its length.
+ESCAPE_LEG_DONE_M = 0.005
 
 MODES = ("idle", "follow", "reverse", "rotate", "unwind", "align", "arrived", "blocked")
 
@@ -194,6 +203,9 @@ class PathFollower:
         self.index = 0
         self.mode = "idle"
         self._last = (0.0, 0.0)
+        self.escape: Escape | None = None
+        self._escape_leg_from: tuple[float, float] | None = None
+        self._escape_s = 0.0
 
     # -- the path ---------------------------------------------------------------------
 
@@ -207,6 +219,8 @@ class PathFollower:
         when the next ``compute`` runs. Arrival is judged against ``goal_xy`` (default
         the path's last point), which the path may end near rather than on."""
         path = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+        if goal_xy is not None and goal_xy != self.goal_xy:
+            self.drop_escape()  # a new goal: the manoeuvre was for the old one
         if goal_xy is not None:
             self.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
         elif len(path):
@@ -233,6 +247,7 @@ class PathFollower:
         self._corner = sharp_corners(self.path, self.config.sharp_corner_rad)
 
     def clear(self) -> None:
+        self.drop_escape()
         self.path = np.zeros((0, 2))
         self._arc = np.zeros(0)
         self._corner = np.zeros(0, dtype=bool)
@@ -279,11 +294,104 @@ class PathFollower:
         local: Costmap | None,
         reverse_allowed: bool = True,
         turn_first: bool = False,
+        floor_known: Callable[[FloatArray], npt.NDArray[np.bool_]] | None = None,
     ) -> Command:
         """The command for this cycle (see the module docstring). ``reverse_allowed``
         False forbids backing up (the arm senses holes only ahead: the navigator allows it
         only over floor already driven). ``turn_first``: turn in place for any heading
-        error above ``rotate_done_rad`` (the arm is against a wall: no arcs)."""
+        error above ``rotate_done_rad`` (the arm is against a wall: no arcs).
+        ``floor_known`` tells which points are driven floor: escapes may back over it."""
+        if self.escape is not None and local is not None and len(self.path):
+            command = self._run_escape(pose, dt_s, local)
+            if command is not None:
+                return command
+        command = self._follow(pose, velocity, dt_s, local, reverse_allowed, turn_first)
+        if command.mode != "blocked" or local is None or not len(self.path):
+            return command
+        escape = find_escape(
+            local,
+            pose,
+            self._escape_target(pose),
+            lambda costmap, poses: footprint_clearance(costmap, poses, self.perimeter),
+            turn_margin_m=self.config.collision_margin_m + self.config.rotate_margin_m,
+            leg_margin_m=self.config.collision_margin_m,
+            rear_m=self.config.footprint_rear_m,
+            half_width_m=self.config.footprint_half_width_m,
+            floor_known=floor_known,
+        )
+        if escape is None:
+            return command
+        self.escape, self._escape_leg_from, self._escape_s = escape, None, 0.0
+        return self._run_escape(pose, dt_s, local) or command
+
+    def drop_escape(self) -> None:
+        self.escape = None
+        self._escape_leg_from = None
+        if self.mode in ("rotate", "reverse"):
+            self.mode = "follow"
+
+    def _escape_target(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """The goal when it is near, else the lookahead point on the path."""
+        cfg = self.config
+        goal = self.path[-1] if self.goal_xy is None else self.goal_xy
+        if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) <= cfg.lookahead_max_m:
+            return (float(goal[0]), float(goal[1]))
+        target = self._target(pose, cfg.max_speed_m_s)
+        return (float(target[0]), float(target[1]))
+
+    def _run_escape(
+        self, pose: tuple[float, float, float], dt_s: float, local: Costmap
+    ) -> Command | None:
+        """The escape's next command, or None when it is done or has to be dropped."""
+        cfg = self.config
+        escape = self.escape
+        assert escape is not None
+        self._escape_s += max(dt_s, 0.0)
+        reason = f"escape: {escape.describe()}"
+        if self._escape_s > ESCAPE_TIMEOUT_S:
+            self.drop_escape()
+            return None
+        if self._escape_leg_from is None:
+            error = wrap(escape.yaw_rad - pose[2])
+            if abs(error) > cfg.rotate_done_rad / 2:
+                step = math.copysign(min(abs(error), TURN_CONTINUE_RAD), error)
+                centre = float(local.clearance_exact(np.array(pose[:2]))[0])
+                if not can_turn_in_place(
+                    local, pose, cfg, pose[2] + step, self.perimeter, centre, cfg.collision_margin_m
+                ):
+                    self.drop_escape()
+                    return None
+                turn = self._turn(error, "rotate", dt_s, self._turn_limit(step, centre))
+                return Command(turn.v_m_s, turn.w_rad_s, turn.mode, reason)
+            self._escape_leg_from = (pose[0], pose[1])
+        start = self._escape_leg_from
+        left = abs(escape.leg_m) - math.hypot(pose[0] - start[0], pose[1] - start[1])
+        if left <= ESCAPE_LEG_DONE_M:
+            self.drop_escape()
+            return None
+        backwards = escape.leg_m < 0
+        top = cfg.reverse_speed_m_s if backwards else cfg.max_speed_m_s
+        speed = min(cfg.min_speed_m_s + 0.5 * left, top)
+        mode = "reverse" if backwards else "follow"
+        ahead = -1.0 if backwards else 1.0
+        drive = self._arc_motion(
+            pose, -speed if backwards else speed, ahead, 0.0, 1.0, left, local, dt_s, mode
+        )
+        if drive.mode == "blocked":
+            self.drop_escape()
+            return None
+        return Command(drive.v_m_s, drive.w_rad_s, drive.mode, reason)
+
+    def _follow(
+        self,
+        pose: tuple[float, float, float],
+        velocity: tuple[float, float],
+        dt_s: float,
+        local: Costmap | None,
+        reverse_allowed: bool,
+        turn_first: bool,
+    ) -> Command:
+        """Regulated pure pursuit with in-place turns (steps 1-7 of the module doc)."""
         cfg = self.config
         if not len(self.path):
             return self._out(0.0, 0.0, "idle", dt_s)

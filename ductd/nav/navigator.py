@@ -30,7 +30,8 @@ Where a turn the path needs does not fit (narrow ducts), the navigator looks for
 wider duct), drives there in a straight line and plans on from it. Backing up is allowed
 only over driven floor (``driven``: the footprint's cells and the arm's floor readings).
 A hole at the arm tip is marked across the duct, wall to wall, when ``hole_spans_duct``
-(the seed paper: most trapdoors span the duct, the section becomes a dead end).
+(the seed paper: most trapdoors span the duct, the section becomes a dead end), and so
+are a bump, a low bar and a bumper contact when ``contact_spans_duct``.
 
 ``step(now_s, pose, velocity, local_points_xy=None, map_update=None)`` then: replans at
 ``replan_period_s``, when the path ahead is blocked in the global costmap with the local
@@ -261,7 +262,7 @@ class Navigator:
         cfg = self.config
         if not all(math.isfinite(v) for v in tip_xy):
             return []
-        found: list[Hazard] = []
+        found: list[Hazard | None] = []
         if (
             floor_range_m is not None
             and floor_sensor_height_m - floor_range_m <= cfg.climb_height_m
@@ -269,20 +270,27 @@ class Navigator:
             self.driven.add_points(np.array(tip_xy))  # floor the arm has seen
         if floor_range_m is None:
             for xy in self._across_duct(tip_xy) if cfg.hole_spans_duct else [tip_xy]:
-                found.append(self.mark_hazard(now_s, "hole", xy))  # type: ignore[arg-type]
+                found.append(self.mark_hazard(now_s, "hole", xy))
         elif floor_sensor_height_m - floor_range_m > cfg.climb_height_m:
-            found.append(self.mark_hazard(now_s, "bump", tip_xy))  # type: ignore[arg-type]
+            found += self._mark_obstacle(now_s, "bump", tip_xy)
         if (
             ceiling_range_m is not None
             and ceiling_sensor_height_m + ceiling_range_m < cfg.body_height_m + cfg.bar_margin_m
         ):
-            found.append(self.mark_hazard(now_s, "bar", tip_xy))  # type: ignore[arg-type]
+            found += self._mark_obstacle(now_s, "bar", tip_xy)
         if bumper_pressed:
             if self.contact_is_wall(tip_xy):
                 self._wall_contact_s = now_s
             else:
-                found.append(self.mark_hazard(now_s, "contact", tip_xy))  # type: ignore[arg-type]
+                found += self._mark_obstacle(now_s, "contact", tip_xy)
         return [h for h in found if h is not None]
+
+    def _mark_obstacle(
+        self, now_s: float, kind: str, tip_xy: tuple[float, float]
+    ) -> list[Hazard | None]:
+        """A bump, bar or contact at the tip: across the duct when ``contact_spans_duct``."""
+        spots = self._across_duct(tip_xy) if self.config.contact_spans_duct else [tip_xy]
+        return [self.mark_hazard(now_s, kind, xy) for xy in spots]
 
     def _across_duct(self, tip_xy: tuple[float, float]) -> list[tuple[float, float]]:
         """Points every hole radius on the line through the tip across the robot's heading,
@@ -460,6 +468,7 @@ class Navigator:
             self.local.costmap,
             self._reverse_allowed(pose),
             turn_first=touching,
+            floor_known=self.driven.contains,
         )
         if command.mode == "arrived":
             self.status = "succeeded"
