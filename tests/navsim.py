@@ -153,10 +153,30 @@ def scan_map(
 # --------------------------------------------------------------------------- goal sets
 
 
-def centre_space(geometry: WorldGeometry, robot: RobotSpec, margin_m: float) -> BaseGeometry:
-    """Where the robot's centre can be (reachable floor eroded by half the width + margin)."""
+def hazard_shapes(geometry: WorldGeometry, robot: RobotSpec) -> BaseGeometry:
+    """The hazards that stop the robot: holes, bumps it cannot climb, bars below its top."""
+    bars = [
+        shapely.LineString([tuple(row[:2]), tuple(row[2:])])
+        for row, bottom in zip(geometry.bars, geometry.bar_bottoms_m, strict=True)
+        if bottom < robot.body.height_m
+    ]
+    tall = geometry.bump_polygons_taller_than(robot.body.climb_height_m)
+    return shapely.union_all([*geometry.holes, *tall, *bars])
+
+
+def centre_space(
+    geometry: WorldGeometry, robot: RobotSpec, margin_m: float, hazard_margin_m: float = 0.0
+) -> BaseGeometry:
+    """Where the robot's centre can be: the reachable floor eroded by half the width +
+    ``margin_m``, and kept ``hazard_margin_m`` from the hazards (holes, tall bumps, low
+    bars: the navigator marks what the arm finds as discs around the arm tip and keeps
+    its centre an inscribed radius from them, so goals closer than that are refused)."""
     reachable = geometry.reachable_floor(robot.body.width_m)
-    return reachable.buffer(-(robot.body.width_m / 2.0 + margin_m))
+    space = reachable.buffer(-(robot.body.width_m / 2.0 + margin_m))
+    hazards = hazard_shapes(geometry, robot)
+    if hazard_margin_m > 0.0 and not hazards.is_empty:
+        space = space.difference(hazards.buffer(hazard_margin_m))
+    return space
 
 
 def unreachable_space(geometry: WorldGeometry, robot: RobotSpec, margin_m: float) -> BaseGeometry:
@@ -438,8 +458,16 @@ def sample_goals(
     margin_m: float = 0.02,
 ) -> list[tuple[tuple[float, float], bool]]:
     """Goals (map frame) from the reachable floor's centre space and from the floor the
-    start cannot reach (behind holes, bars, bumps; narrow branches), shuffled."""
-    pts = sample_points(centre_space(cl.geometry, cl.robot, margin_m), 0.1, rng)
+    start cannot reach (behind holes, bars, bumps; narrow branches), shuffled.
+
+    Reachable goals keep the navigator's hazard margin (the larger hazard disc radius plus
+    the inscribed radius, 0.14 m by default) from every hazard: a goal 1 cm from a
+    trapdoor's edge has a collision-free path, but a robot that marks what its arm finds
+    with a safety disc refuses to stand there. Goals in that band are not sampled."""
+    nav = cl.nav_config
+    hazard_margin = max(nav.hole_radius_m, nav.contact_radius_m) + nav.inscribed_radius_m
+    space = centre_space(cl.geometry, cl.robot, margin_m, hazard_margin)
+    pts = sample_points(space, 0.1, rng)
     picks = [(p, True) for p in cl.frames.to_map(pts[rng.permutation(len(pts))[:reachable]])]
     if unreachable:
         space = unreachable_space(cl.geometry, cl.robot, margin_m)

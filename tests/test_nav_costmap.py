@@ -256,3 +256,27 @@ def test_scan_smoothing_takes_the_noise_out_but_keeps_edges() -> None:
     assert np.isfinite(smooth).all()
     with pytest.raises(ValueError, match="angles"):
         scan_end_points(noisy, angles[:-1], (0.0, 0.0, 0.0))
+
+
+def test_an_unknown_speck_amid_free_space_does_not_block_the_duct() -> None:
+    """One cell never settled by the laser in the middle of a 0.40 m duct: as unknown it
+    narrowed the duct to a strip along the wall; with free cells all round it is free.
+    A pocket touching a wall, or bigger than two cells, stays unknown."""
+    from ductd.config import RobotConfig
+    from ductd.nav.costmap import COST_UNKNOWN, build_costmap, unknown_specks
+
+    config = NavConfig.for_robot(RobotConfig())
+    grid = np.zeros((12, 40), dtype=np.int8)  # 0.60 m x 2 m at 5 cm, walls on rows 1, 10
+    grid[:2] = 100
+    grid[10:] = 100
+    grid[5, 20] = -1  # the speck, on the centreline
+    grid[2, 30] = -1  # beside the wall
+    grid[5:7, 8:10] = -1  # a 4-cell pocket
+    specks = unknown_specks(grid == -1, grid == 100, 2)
+    assert specks[5, 20] and not specks[2, 30] and not specks[5:7, 8:10].any()
+    cost = build_costmap(grid, 0, 0, config)
+    centre = cost.centres_of([5], [20])
+    assert int(cost.cost_at(centre)[0]) != COST_UNKNOWN
+    assert float(cost.clearance_at(centre)[0]) > 0.1
+    assert int(cost.cost_at(cost.centres_of([2], [30]))[0]) != 0
+    assert int(cost.cost_at(cost.centres_of([5], [8]))[0]) == COST_UNKNOWN

@@ -411,6 +411,11 @@ class PathFollower:
         if self.mode == "reverse":
             speed_for_look = max(speed_for_look, REVERSE_LOOKAHEAD_M / self.config.lookahead_time_s)
         target = self._target(pose, speed_for_look)
+        if to_goal < cfg.lookahead_min_m + cfg.xy_goal_tolerance_m:
+            # next to the goal, aim at the goal itself: the path ends on a cell centre near
+            # it, and steering at that point while arrival is judged at the goal makes the
+            # robot circle between the two
+            target = np.asarray(goal, dtype=np.float64)
         dx, dy = target[0] - pose[0], target[1] - pose[1]
         c, s = math.cos(pose[2]), math.sin(pose[2])
         tx, ty = c * dx + s * dy, -s * dx + c * dy

@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.ndimage import binary_dilation, distance_transform_edt
+from scipy.ndimage import binary_dilation, distance_transform_edt, label
 from scipy.spatial import cKDTree
 
 from ..slam.se2 import transform_points
@@ -254,6 +254,31 @@ def _capped_edt(obstacle: BoolArray, resolution_m: float, cap_m: float) -> F32Ar
     return np.minimum(d, cap_m).astype(np.float32)
 
 
+#: Unknown pockets of at most this many cells with only free cells round them are free.
+UNKNOWN_SPECK_CELLS = 2
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+def unknown_specks(unknown: BoolArray, obstacle: BoolArray, max_cells: int) -> BoolArray:
+    """Unknown cells in pockets (8-connected) of at most ``max_cells`` cells that touch
+    neither an obstacle nor the window's edge: every cell round them is free.
+
+    A cell the laser never settled (the one under a scanner that stood still, a ray
+    quantisation gap) cannot hide a wall when everything round it was seen free, yet as
+    unknown it blocks the duct's centre and sends the path along the wall."""
+    labels, count = label(unknown, structure=_EIGHT)
+    if count == 0:
+        return np.zeros_like(unknown)
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)
+    bad = np.zeros(count + 1, dtype=bool)
+    bad[0] = True
+    bad[sizes > max_cells] = True
+    bad[np.unique(labels[unknown & binary_dilation(obstacle, structure=_EIGHT)])] = True
+    edge = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    bad[np.unique(edge)] = True
+    return np.asarray(~bad[labels], dtype=bool)
+
+
 def _cost_layers(
     obstacle: BoolArray, unknown: BoolArray, resolution_m: float, config: NavConfig
 ) -> tuple[UInt8Array, F32Array, F32Array]:
@@ -261,8 +286,11 @@ def _cost_layers(
 
     With ``inflate_unknown`` (and paths not allowed through unknown space) unknown cells
     count as obstacles for the inflation: a passage whose walls were never seen is not
-    assumed to be wide. ``wall clearance`` ignores unknown cells.
+    assumed to be wide. ``wall clearance`` ignores unknown cells. Unknown specks amid free
+    space (``unknown_specks``) count as free.
     """
+    if unknown.any():
+        unknown = unknown & ~unknown_specks(unknown, obstacle, UNKNOWN_SPECK_CELLS)
     cap_m = config.inflation_radius_m + resolution_m
     wall = _capped_edt(obstacle, resolution_m, cap_m)
     clearance = wall
