@@ -16,6 +16,7 @@ prints one table row per world and explorer:
     python benchmarks/bench_explore_offline.py              # everything (minutes)
     python benchmarks/bench_explore_offline.py --quick      # bundled worlds, two small networks
     python benchmarks/bench_explore_offline.py --explorer mapedge --world loop
+    python benchmarks/bench_explore_offline.py --check-turns   # turns in place must fit
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 from drivers.sim.world import World, load_world
 from drivers.sim.worldgen import generate_world
 from ductd.explore.frontier import FrontierExplorer
-from ductd.explore.harness import RunResult, run_exploration
+from ductd.explore.harness import HarnessConfig, RunResult, run_exploration
 from ductd.explore.mapedge import MapEdgeExplorer
 from ductd.explore.types import Explorer
 
@@ -125,14 +126,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="bundled worlds + 2 small networks")
     parser.add_argument("--explorer", choices=[*EXPLORERS, "both"], default="both")
     parser.add_argument("--world", help="only worlds whose name contains this")
+    parser.add_argument(
+        "--check-turns",
+        action="store_true",
+        help="refuse turns in place the footprint does not fit (as the navigation does)",
+    )
     args = parser.parse_args(argv)
     names = list(EXPLORERS) if args.explorer == "both" else [args.explorer]
+    config = HarnessConfig(check_turns=args.check_turns)
     print(" ".join(f"{title:>{width}}" for title, width in COLUMNS))
     results: list[RunResult] = []
     started = time.perf_counter()
     for world_name, world in worlds(args.quick, args.world):
         for explorer in names:
-            result = run_exploration(world, EXPLORERS[explorer], name=world_name)
+            result = run_exploration(world, EXPLORERS[explorer], name=world_name, config=config)
             results.append(result)
             print(" ".join(f"{cell(result, key):>{width}}" for key, width in COLUMNS), flush=True)
     print()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -89,3 +90,36 @@ def test_tree_detection_and_config_checks() -> None:
     assert not is_tree(WorldGeometry(load_world(WORLDS / "loop.toml")))
     with pytest.raises(ValueError, match="fine_m"):
         HarnessConfig(fine_m=0.5, step_m=0.25)
+
+
+def test_turns_that_do_not_fit_are_refused_when_checked() -> None:
+    """With ``check_turns`` the harness makes a turn in place only if the footprint fits;
+    Map Edge's partial look-behind turns in a 0.30 m duct fit (none refused at the start)."""
+    world = load_world(WORLDS / "hazard_wall.toml")
+
+    class TurnRound:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def decide(self, grid: object, pose: tuple[float, float, float], now_s: float) -> object:
+            self.calls += 1
+            if self.calls == 1:  # straight into the wall: a half turn against it
+                return Goal(pose[0], pose[1] - 0.06, "squeeze", 0, math.pi / 2)
+            from ductd.explore.types import Complete
+
+            return Complete("done")
+
+        def report_failure(self, goal: Goal, reason: str) -> None: ...
+        def report_dead_end(self, x_m: float, y_m: float, reason: str) -> None: ...
+        def report_hazard(self, kind: str, x_m: float, y_m: float) -> None: ...
+        def summary(self) -> dict[str, object]:
+            return {"explorer": "turn-round"}
+
+    checked = HarnessConfig(check_turns=True)
+    refused = run_exploration(world, TurnRound, config=checked)  # type: ignore[arg-type]
+    assert refused.summary["turns_refused"] == 1
+    allowed = run_exploration(world, TurnRound)  # type: ignore[arg-type]
+    assert allowed.summary["turns_refused"] == 0
+    mapedge = run_exploration(world, MapEdgeExplorer, config=checked)
+    assert mapedge.summary["partial_look_turns"] == 2
+    assert mapedge.summary["turns_refused"] == 0

@@ -308,3 +308,134 @@ def test_decide_accepts_the_grid_itself() -> None:
     ex = MapEdgeExplorer(MapEdgeConfig(look_back_first=False))
     assert isinstance(ex.decide(grid, (0.0, 0.0, 0.0), 0.0), Goal | Complete)
     assert OCCUPIED in grid.trinary()
+
+
+# ------------------------------------------------------------------- loops (issue 6)
+
+LONG_DUCT = """
+name = "long-duct"
+[start]
+x = 0.3
+y = 0.0
+yaw = 0.0
+[[duct]]
+points = [[0.0, 0.0], [8.0, 0.0]]
+width = 0.22
+"""
+
+
+def test_an_opening_ahead_that_continues_a_stack_entry_is_followed() -> None:
+    """The only opening ahead continues a branch pushed a little way back (a crossroad),
+    in a duct too narrow to turn round in: the robot drives on along it, not back to the
+    top of the stack (a loop's east side was called a dead end from 1 m in, and the robot
+    sent back round the loop)."""
+    from ductd.explore.mapedge import StackEntry
+
+    full = rasterise_world(WorldGeometry(parse_world(LONG_DUCT)))
+    ex = MapEdgeExplorer(MapEdgeConfig(look_back_first=False, final_sweep=False))
+    ahead = StackEntry((2.0, 0.0), branch_id=1, junction=None, from_junction_m=0.0)
+    behind = StackEntry((-6.0, 3.0), branch_id=2, junction=None, from_junction_m=0.0)
+    ex.stack = [ahead, behind]  # the branch ahead pushed first, another one on top
+    goal = decide_at(ex, seen_within(full, (0.5, 0.0), 3.0), (0.5, 0.0, 0.0))
+    assert isinstance(goal, Goal)
+    assert goal.reason.startswith("continue") and goal.x_m > 2.0
+    assert ex.stack == [behind]  # the entry ahead is on the way: it leaves the stack
+    assert ex.counts["dead_ends"] == 0
+
+
+def test_a_dead_end_still_pops_the_top_of_the_stack() -> None:
+    """A continuation *behind* the robot is no reason to go on: the branch ended."""
+    from ductd.explore.mapedge import StackEntry
+
+    full = rasterise_world(WorldGeometry(parse_world(LONG_DUCT)))
+    values = full.values.copy()
+    ix = int(2.0 / 0.05) - full.ix0  # a wall across the duct 1.7 m ahead of the robot
+    values[:, ix] = np.where(values[:, ix] == FREE, OCCUPIED, values[:, ix])
+    walled = TrinaryWindow(full.ix0, full.iy0, full.resolution_m, values)
+    ex = MapEdgeExplorer(MapEdgeConfig(look_back_first=False, final_sweep=False))
+    back = StackEntry((-0.1, 0.0), branch_id=1, junction=None, from_junction_m=0.0)
+    other = StackEntry((-6.0, 3.0), branch_id=2, junction=None, from_junction_m=0.0)
+    ex.stack = [back, other]
+    goal = decide_at(ex, seen_within(walled, (1.5, 0.0), 3.0), (1.5, 0.0, 0.0))
+    assert isinstance(goal, Goal) and goal.reason.startswith("branch")
+    assert goal.xy == pytest.approx((-6.0, 3.0))
+    assert ex.counts.get("continued", 0) == 0
+
+
+def ghost_strip_map() -> TrinaryWindow:
+    """A duct along x (walls at y = +-0.2 m) and, behind its north wall, a strip of free
+    cells with unknown space beyond: a wall mapped twice. Cells 0.05 m, map x -1 .. 4."""
+    ny, nx = 40, 100
+    values = np.full((ny, nx), UNKNOWN, dtype=np.int8)
+    iy0, ix0 = -20, -20
+    ys = (iy0 + np.arange(ny) + 0.5) * 0.05
+    duct = np.abs(ys) < 0.2
+    values[duct, :] = FREE
+    values[np.abs(ys - 0.225) < 0.03, :] = OCCUPIED
+    values[np.abs(ys + 0.225) < 0.03, :] = OCCUPIED
+    values[:, 0] = OCCUPIED
+    values[:, -1] = OCCUPIED
+    values[np.abs(ys - 0.275) < 0.03, 30:60] = FREE  # the ghost strip, unknown beyond it
+    return TrinaryWindow(ix0, iy0, 0.05, values)
+
+
+def test_a_frontier_entry_behind_a_wall_is_dropped() -> None:
+    from ductd.explore.mapedge import StackEntry
+
+    tw = ghost_strip_map()
+    ex = MapEdgeExplorer(MapEdgeConfig(look_back_first=False, final_sweep=False))
+    entry = StackEntry((1.2, 0.0), 1, None, 0.0, yaw=math.pi / 2, aim=(1.2, 0.5))
+    assert ex._entry_state(tw, entry) == "mapped"
+    # the same strip joined to the duct (a real mouth) keeps the entry
+    values = tw.values.copy()
+    values[:, 44:48] = np.where(values[:, 44:48] == OCCUPIED, FREE, values[:, 44:48])
+    mouth = TrinaryWindow(tw.ix0, tw.iy0, tw.resolution_m, values)
+    assert ex._entry_state(mouth, entry) is None
+
+
+# ------------------------------------------------------- looking behind the start (issue 6)
+
+
+NARROW_DUCT = """
+name = "narrow-duct"
+[start]
+x = 0.5
+y = 0.0
+yaw = 0.0
+[[duct]]
+points = [[0.0, 0.0], [3.0, 0.0]]
+width = 0.22
+"""
+
+
+def narrow_map() -> TrinaryWindow:
+    """0.22 m wide, mapped with its walls 0.125 m from the centre line: the robot's 0.272 m
+    swept circle does not fit, a turn of about 15 degrees each way does."""
+    return rasterise_world(WorldGeometry(parse_world(NARROW_DUCT)))
+
+
+def test_turn_limits_in_a_duct_narrower_than_the_swept_circle() -> None:
+    from ductd.explore.mapedge import turn_limits
+
+    narrow = narrow_map()
+    size = dict(front_m=0.11, rear_m=0.11, half_width_m=0.08, margin_m=0.02)
+    left, right = turn_limits(narrow, (0.0, 0.0, 0.0), **size)
+    assert 0.15 < left < 1.0 and 0.15 < right < 1.0
+    assert turn_limits(open_window(), (0.0, 0.0, 0.0), **size) == (math.pi, math.pi)
+    # nearer the right wall it turns less to the right
+    _, towards = turn_limits(narrow, (0.0, -0.02, 0.0), **size)
+    assert towards < right
+
+
+def test_in_a_narrow_duct_the_robot_looks_behind_with_partial_turns() -> None:
+    tw = narrow_map()
+    ex = MapEdgeExplorer()
+    yaws = []
+    for _ in range(3):
+        goal = decide_at(ex, tw, (0.0, 0.0, 0.0))
+        assert isinstance(goal, Goal) and goal.reason.startswith("look behind")
+        assert (goal.x_m, goal.y_m) == (0.0, 0.0)
+        yaws.append(goal.yaw_rad)
+    assert yaws[0] is not None and yaws[1] is not None
+    assert 0.15 < yaws[0] < 1.0 and -1.0 < yaws[1] < -0.15 and yaws[2] == 0.0
+    assert ex.counts["partial_look_turns"] == 2

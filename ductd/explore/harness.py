@@ -11,8 +11,11 @@ One run (``run_exploration``):
    cells, away from detected hazards, longer near walls) and the robot "teleports" along
    the path (smoothed, heading along it); when new scans block the next metre of the path,
    it is planned again from there, as the navigation would; a goal with ``yaw_rad`` ends
-   with a turn in place (scanning on the way round; turns in place are not checked for
-   contact: that is the controller's business);
+   with a turn in place (scanning on the way round); with ``check_turns`` only when the
+   footprint fits inside the duct, 12 mm from its walls, at every heading of the turn
+   (the navigation's test), else the turn is not made (``summary["turns_refused"]``),
+   and a goal within ``here_m`` of the robot is reached where it stands (no drive to the
+   cell's centre, which would turn the robot towards it);
 3. on the way, every ``fine_m`` (2 cm), the arm's sweep is tested against the world: a hole
    under it, a low bar (bottom below the body's top) over it, a bump taller than the robot
    can climb against it: the robot stops there, the hazard is reported
@@ -68,6 +71,8 @@ class HarnessConfig:
     hazard_keep_out_m: float = 0.14  # planner: axle distance kept from a known hazard
     max_decisions: int = 3000
     max_replans: int = 40  # per goal
+    here_m: float = 0.05  # with check_turns: a goal this near is reached where it stands
+    check_turns: bool = False  # refuse turns in place the footprint does not fit (see 2.)
     max_path_factor: float = 6.0  # give up after this x centreline length (+ 20 m)
     beam_stride: int = 1  # use every n-th laser beam
     repeats: int = 4  # insertions per scan pose: at 10 Hz and 0.1 m/s the laser sees each
@@ -214,6 +219,7 @@ class _Robot:
                 pts.append((ax + t * (bx - ax), ay + t * (by - ay)))
         self.footprint_xy = np.array(pts)
         self.footprint = Polygon(ring)
+        self.turn_margin_m = 0.012  # the navigation's collision + rotate margins
         self.disc_r = body.width_m / 2.0
         angles = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
         self.disc_xy = self.disc_r * np.column_stack([np.cos(angles), np.sin(angles)])
@@ -282,6 +288,20 @@ class _Robot:
     def falls(self, poses_w: FloatArray) -> BoolArray:
         sx, sy = self.body_points(poses_w, self.support_xy)
         return np.asarray(np.asarray(self.geometry.is_hole(sx, sy)).any(axis=1), dtype=bool)
+
+    def can_turn(self, pose_map: FloatArray, to_yaw_rad: float, step_rad: float = 0.05) -> bool:
+        """Whether the footprint turns in place from ``pose_map`` to ``to_yaw_rad`` (the short
+        way round, as the controller does) inside the interior, ``turn_margin_m`` from the
+        walls at every step: the navigation refuses a turn that does not fit."""
+        turn = math.remainder(to_yaw_rad - float(pose_map[2]), 2 * math.pi)
+        steps = max(2, math.ceil(abs(turn) / step_rad) + 1)
+        yaws = float(pose_map[2]) + np.linspace(0.0, turn, steps)
+        poses = np.column_stack([np.full(steps, pose_map[0]), np.full(steps, pose_map[1]), yaws])
+        fx, fy = self.body_points(self.to_world(poses), self.footprint_xy)
+        pts = shapely.points(fx.ravel(), fy.ravel())
+        inside = shapely.contains(self.geometry.interior, pts)
+        clear = shapely.distance(self.geometry.interior.boundary, pts) >= self.turn_margin_m
+        return bool((inside & clear).all())
 
     def contacts(self, poses_w: FloatArray) -> BoolArray:
         """The body's inscribed disc (radius = half width) outside the interior, or touching
@@ -431,7 +451,7 @@ def run_exploration(
     trajectory = [pose[:2].copy()]
     known: set[tuple[str, int]] = set()
     path_m = 0.0
-    falls = collisions = failures = hazards = 0
+    falls = collisions = failures = hazards = turns_refused = 0
     decide_s: list[float] = []
     log: list[str] = []
     contact_at: list[tuple[float, ...]] = []
@@ -464,12 +484,18 @@ def run_exploration(
             if points is None:
                 break
             poses = _resample(points, cfg.fine_m)
+            here = math.dist(goal.xy, (float(pose[0]), float(pose[1]))) <= cfg.here_m
+            if cfg.check_turns and here:
+                poses = np.zeros((0, 3))  # already there (to a cell): turn on the spot only
             if poses.shape[0] == 0:
                 poses = pose[None, :].copy()
             else:
                 poses[0, 2] = poses[1, 2] if poses.shape[0] > 1 else pose[2]
-            if goal.yaw_rad is not None:  # turn in place on arrival to look
-                poses = np.vstack([poses, [poses[-1, 0], poses[-1, 1], goal.yaw_rad]])
+            if goal.yaw_rad is not None:  # turn in place on arrival to look, if it fits
+                if not cfg.check_turns or robot.can_turn(poses[-1], goal.yaw_rad):
+                    poses = np.vstack([poses, [poses[-1, 0], poses[-1, 1], goal.yaw_rad]])
+                else:
+                    turns_refused += 1
             poses_w = robot.to_world(poses)
             found = robot.first_hazard(poses_w, known)
             stop = poses.shape[0] - 1 if found is None else found[0]
@@ -534,7 +560,7 @@ def run_exploration(
     home_m = math.inf if home is None else float(np.hypot(*np.diff(home, axis=0).T).sum())
     floor = geometry.reachable_floor(spec.body.width_m)
     fraction = explored_fraction(grid, floor, start_w)
-    summary = explorer.summary()
+    summary = {**explorer.summary(), "turns_refused": turns_refused}
     ms = np.array(decide_s) * 1e3 if decide_s else np.zeros(1)
     return RunResult(
         world=name or world.name,

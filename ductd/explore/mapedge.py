@@ -113,9 +113,14 @@ class MapEdgeConfig:
     sweep_wall_gap_cells: int = 4  # ... and gaps up to 0.2 m in a straight wall
     on_the_way_m: float = 0.5  # a frontier this near the way to an opening is passed anyway
     look_back_first: bool = True  # first turn round at the start: the laser never saw behind
+    robot_front_m: float = 0.11  # axle to the front edge (footprint, for turns in place)
+    robot_rear_m: float = 0.11  # axle to the rear edge
+    turn_margin_m: float = 0.02  # a turn in place keeps the footprint this far from walls
+    min_look_turn_rad: float = 0.15  # a partial turn smaller than this shows nothing new
     converge_m: float = 0.10  # successive goals closer than this are "not moving"
     converge_steps: int = 3  # ... this many times in a row: a dead end
     blacklist_radius_m: float = 0.3
+    ahead_m: float = 0.3  # an opening this far ahead of the robot (along its heading) is ahead
     same_branch_tol_m: float = 0.3  # slack of the "on the shortest path" test
     final_sweep: bool = True
     junction_merge_m: float = 0.6
@@ -447,6 +452,11 @@ class MapEdgeExplorer:
         self._look: tuple[tuple[float, float], tuple[float, float]] | None = None
         self.looked: list[tuple[float, float]] = []  # frontier goals reached and looked from
         self._sweep_cache: list[FrontierTarget] = []
+        # the turns still to make at the start to look behind: (reason, heading)
+        self._look_behind: list[tuple[str, float]] = []
+        self._start_xy: tuple[float, float] | None = None
+        # openings of this decision skipped as continuing a stack entry, with the entry
+        self._continued: list[tuple[Opening, StackEntry]] = []
         self.counts: dict[str, int] = {
             "decisions": 0,
             "goals": 0,
@@ -460,6 +470,8 @@ class MapEdgeExplorer:
             "dropped_mapped": 0,
             "skipped_explored": 0,
             "skipped_duplicate": 0,
+            "continued": 0,
+            "partial_look_turns": 0,
             "frontier_goals": 0,
             "sweep_goals": 0,
             "sweep_searches": 0,
@@ -532,14 +544,16 @@ class MapEdgeExplorer:
         self._drop_visited_entries()
 
         if cfg.look_back_first and self.counts["decisions"] == 1:
+            self._look_behind = self._look_behind_turns(tw, pose)
+        if self._look_behind:
             self._recent.clear()
-            return self._goal(
-                pose[:2], "look behind", 0, math.remainder(pose[2] + math.pi, 2 * math.pi)
-            )
+            name, look_yaw = self._look_behind.pop(0)
+            return self._goal(self._start_xy or pose[:2], name, 0, look_yaw)
         if self._pending_dead_end:
             self._pending_dead_end = False
             return self._next_branch_point(source, pose, "dead end reported")
 
+        self._continued = []
         wide = [o for o in view.wide(cfg.min_opening_m) if not self._blacklisted(o.goal_xy)]
         dist, rows = self._distances(view, wide)
         self._note_junction(view, wide, dist, pose)
@@ -564,10 +578,45 @@ class MapEdgeExplorer:
                 self._look = (goal, aim)
                 return self._progress(source, pose, goal, "local frontier", yaw)
             return self._progress(source, pose, goal, "continue")
+        ahead = self._continuation_ahead(tw, pose)
+        if ahead is not None:
+            return self._progress(source, pose, ahead.goal_xy, "continue (branch on the stack)")
         self._note_dead_end(view, dist, pose)
         return self._next_branch_point(source, pose, "dead end")
 
     # -- pieces of the decision ----------------------------------------------------------
+
+    def _look_behind_turns(
+        self, tw: TrinaryWindow, pose: tuple[float, float, float]
+    ) -> list[tuple[str, float]]:
+        """The turns in place that show the laser what lies behind the start pose.
+
+        Turning round is best. A duct narrower than the robot's swept circle allows only
+        part of a turn: then the largest turn each way that keeps the footprint clear of
+        the walls (``turn_limits``): with the laser's 240 deg field of view a turn of
+        ``a`` rad lets the beams reach ``a`` further back along one wall, then the other.
+        """
+        cfg = self.config
+        self._start_xy = (pose[0], pose[1])
+        left, right = turn_limits(
+            tw,
+            pose,
+            front_m=cfg.robot_front_m,
+            rear_m=cfg.robot_rear_m,
+            half_width_m=cfg.robot_width_m / 2.0,
+            margin_m=cfg.turn_margin_m,
+        )
+        if left >= math.pi - 1e-6 or right >= math.pi - 1e-6:
+            sign = 1.0 if left >= right else -1.0
+            return [("look behind", math.remainder(pose[2] + sign * math.pi, 2 * math.pi))]
+        turns = []
+        for name, angle in (("look behind (left)", left), ("look behind (right)", -right)):
+            if abs(angle) >= cfg.min_look_turn_rad:
+                turns.append((name, math.remainder(pose[2] + angle, 2 * math.pi)))
+        if turns:
+            self.counts["partial_look_turns"] += len(turns)
+            turns.append(("look behind (face ahead)", pose[2]))
+        return turns
 
     def _goal(
         self, xy: tuple[float, float] | None, reason: str, branch: int, yaw: float | None = None
@@ -681,6 +730,7 @@ class MapEdgeExplorer:
             cfg.sweep_min_cells,
             cfg.sweep_open_cells,
             cfg.sweep_wall_gap_cells,
+            from_xy=target.xy,
         )
 
     def _frontier_near(
@@ -690,13 +740,31 @@ class MapEdgeExplorer:
         min_cells: int,
         open_cells: float,
         wall_gap_cells: int = 2,
+        from_xy: tuple[float, float] | None = None,
     ) -> bool:
-        """At least ``min_cells`` frontier cells within 0.6 m of the point."""
-        tw = self.cuts.apply(window_of(source, xy, 0.6))
+        """At least ``min_cells`` frontier cells within 0.6 m of the point; with ``from_xy``
+        (the goal the frontier is looked at from), only those joined to it by free space.
+
+        A wall mapped twice (a drift corrected late) leaves a strip of free cells behind
+        the wall with unknown space beside it: a frontier no robot can reach, which kept a
+        branch alive after its real mouth was mapped, and sent the robot back to it.
+        """
+        near_m = 0.6
+        half = near_m if from_xy is None else max(near_m, math.dist(xy, from_xy) + 0.4)
+        tw = self.cuts.apply(window_of(source, xy, half))
         free = tw.values == FREE
         frontier = gridops.frontier_mask(
             free, tw.values == UNKNOWN, tw.values == OCCUPIED, open_cells, wall_gap_cells
         )
+        xs, ys = gridops.cell_centres(tw)
+        frontier &= (np.abs(ys - xy[1]) <= near_m)[:, None] & (np.abs(xs - xy[0]) <= near_m)[
+            None, :
+        ]
+        if from_xy is not None and frontier.any():
+            cy, cx = gridops.to_cell(tw, from_xy)
+            start = gridops.nearest_cell(free, cy, cx, max_cells=0.3 / tw.resolution_m)
+            if start is not None:  # else: no free cell there now, keep the frontier (doubt)
+                frontier &= gridops.component_of(free, *start)
         return int(frontier.sum()) >= min_cells
 
     def _push(
@@ -759,9 +827,11 @@ class MapEdgeExplorer:
                 self.counts["skipped_explored"] += 1
                 self.skips.append((o.goal_xy, "visited"))
                 continue
-            if self._continues_stack_entry(view, o, dist, row):
+            entry = self._continues_stack_entry(view, o, dist, row)
+            if entry is not None:
                 self.counts["skipped_duplicate"] += 1
                 self.skips.append((o.goal_xy, "duplicate"))
+                self._continued.append((o, entry))
                 continue
             if self._beyond_is_mapped(source, view, o):
                 self.counts["skipped_explored"] += 1
@@ -772,7 +842,9 @@ class MapEdgeExplorer:
 
     def _continues_stack_entry(
         self, view: WindowView, o: Opening, dist: FloatArray, row: FloatArray
-    ) -> bool:
+    ) -> StackEntry | None:
+        """The stack entry whose branch the opening continues (the entry lies on the robot's
+        shortest path to the opening, or the opening on the path to it), if any."""
         assert o.goal_cell is not None
         d_ro = dist[o.goal_cell]
         tol = self.config.same_branch_tol_m
@@ -782,8 +854,51 @@ class MapEdgeExplorer:
                 continue
             d_rs, d_so = dist[cell], row[cell]
             if d_so <= tol * 2 or d_rs + d_so <= d_ro + tol or d_ro + d_so <= d_rs + tol:
-                return True
-        return False
+                return entry
+        return None
+
+    def _continuation_ahead(
+        self, tw: TrinaryWindow, pose: tuple[float, float, float]
+    ) -> Opening | None:
+        """Of the openings skipped because they continue a stack entry, the one ahead of the
+        robot nearest its heading; its entry leaves the stack (the robot drives through it).
+
+        With no fresh target left, the branch the robot is on still goes on when such an
+        opening lies ahead: the entry was pushed from a crossroad a little way back and the
+        robot has been driving along its branch since. Calling that a dead end would pop
+        the top of the stack instead, often a branch behind the robot, and a robot that
+        cannot turn in a narrow duct would be sent back along a loop it half explored.
+        Where the robot can turn round (``turn_limits``) going back is cheap, and the
+        paper's rule (dead end, pop the top of the stack) stands.
+        """
+        if not self._continued:
+            return None
+        cfg = self.config
+        left, right = turn_limits(
+            tw,
+            pose,
+            front_m=cfg.robot_front_m,
+            rear_m=cfg.robot_rear_m,
+            half_width_m=cfg.robot_width_m / 2.0,
+            margin_m=cfg.turn_margin_m,
+        )
+        if max(left, right) >= math.pi - 1e-6:
+            return None
+        x, y, yaw = pose
+        best: tuple[float, Opening, StackEntry] | None = None
+        for o, entry in self._continued:
+            assert o.goal_xy is not None
+            dx, dy = o.goal_xy[0] - x, o.goal_xy[1] - y
+            if dx * math.cos(yaw) + dy * math.sin(yaw) <= self.config.ahead_m:
+                continue
+            off = abs(math.remainder(math.atan2(dy, dx) - yaw, 2 * math.pi))
+            if entry in self.stack and (best is None or off < best[0]):
+                best = (off, o, entry)
+        if best is None:
+            return None
+        self.stack.remove(best[2])
+        self.counts["continued"] += 1
+        return best[1]
 
     def _beyond_is_mapped(self, source: MapSource, view: WindowView, o: Opening) -> bool:
         """The free space beyond the opening (outside the window, off the track) is closed."""
@@ -805,7 +920,9 @@ class MapEdgeExplorer:
         """``visited`` (the track passed it), ``mapped`` (the space beyond is closed), or None."""
         cfg = self.config
         if entry.aim is not None:  # a frontier seen inside a window: is it still there?
-            if self._frontier_near(source, entry.aim, cfg.min_frontier_cells, 2.0):
+            if self._frontier_near(
+                source, entry.aim, cfg.min_frontier_cells, 2.0, from_xy=entry.xy
+            ):
                 return None
             return "mapped"
         if self.track.distance(np.array(entry.xy))[0] <= cfg.visited_radius_m:
@@ -1014,6 +1131,67 @@ class MapEdgeExplorer:
 
 
 # ---------------------------------------------------------------------------- helpers
+
+
+def footprint_outline(
+    front_m: float, rear_m: float, half_width_m: float, step_m: float
+) -> FloatArray:
+    """Points (n, 2) every ``step_m`` round the footprint rectangle (base_link frame)."""
+    corners = [(front_m, half_width_m), (-rear_m, half_width_m)]
+    corners += [(-rear_m, -half_width_m), (front_m, -half_width_m)]
+    pts = []
+    for (ax, ay), (bx, by) in zip(corners, corners[1:] + corners[:1], strict=True):
+        n = max(math.ceil(math.hypot(bx - ax, by - ay) / step_m), 1)
+        t = np.arange(n) / n
+        pts.append(np.column_stack([ax + t * (bx - ax), ay + t * (by - ay)]))
+    return np.vstack(pts)
+
+
+def turn_limits(
+    tw: TrinaryWindow,
+    pose: tuple[float, float, float],
+    *,
+    front_m: float,
+    rear_m: float,
+    half_width_m: float,
+    margin_m: float,
+    step_rad: float = 0.05,
+) -> tuple[float, float]:
+    """How far (rad, up to pi) the robot can turn in place left and right from ``pose``
+    with every footprint on the way at least ``margin_m`` from the occupied cells.
+
+    A point's clearance is its distance to the centre of the occupied cell nearest its
+    cell (a wall lies anywhere in its cell: half a cell either way; the navigation checks
+    the turn again on its laser points and refuses it if it does not fit). Unknown cells
+    are no obstacle, as in the navigation's turn test: the walls beside the robot are
+    seen, the ones behind the laser's view are taken to run on straight.
+    """
+    occupied = tw.values == OCCUPIED
+    res = tw.resolution_m
+    if not occupied.any():
+        return (math.pi, math.pi)
+    _, (ny, nx) = ndimage.distance_transform_edt(~occupied, return_indices=True)
+    xs, ys = gridops.cell_centres(tw)
+    outline = footprint_outline(front_m, rear_m, half_width_m, res / 4.0)
+    x, y, yaw = pose
+    out = []
+    for sign in (1.0, -1.0):
+        reached = 0.0
+        for a in [*np.arange(step_rad, math.pi, step_rad), math.pi]:
+            c, s = math.cos(yaw + sign * a), math.sin(yaw + sign * a)
+            px = x + c * outline[:, 0] - s * outline[:, 1]
+            py = y + s * outline[:, 0] + c * outline[:, 1]
+            ix = np.floor(px / res).astype(np.int64) - tw.ix0
+            iy = np.floor(py / res).astype(np.int64) - tw.iy0
+            ok = (ix >= 0) & (ix < tw.shape[1]) & (iy >= 0) & (iy < tw.shape[0])
+            clear = np.full(px.shape, np.inf)
+            wy, wx = ny[iy[ok], ix[ok]], nx[iy[ok], ix[ok]]  # the nearest wall cell's centre
+            clear[ok] = np.hypot(px[ok] - xs[wx], py[ok] - ys[wy])
+            if clear.min() < margin_m:
+                break
+            reached = float(a)
+        out.append(reached)
+    return (out[0], out[1])
 
 
 def _stalled(recent: list[tuple[float, float]], converge_m: float) -> bool:
