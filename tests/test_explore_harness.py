@@ -120,6 +120,11 @@ def test_turns_that_do_not_fit_are_refused_when_checked() -> None:
     assert refused.summary["turns_refused"] == 1
     allowed = run_exploration(world, TurnRound)  # type: ignore[arg-type]
     assert allowed.summary["turns_refused"] == 0
-    mapedge = run_exploration(world, MapEdgeExplorer, config=checked)
+    from ductd.explore.mapedge import MapEdgeConfig
+
+    def partial() -> MapEdgeExplorer:
+        return MapEdgeExplorer(MapEdgeConfig(partial_look_turns=True))
+
+    mapedge = run_exploration(world, partial, config=checked)
     assert mapedge.summary["partial_look_turns"] == 2
     assert mapedge.summary["turns_refused"] == 0

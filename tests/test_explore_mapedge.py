@@ -428,8 +428,10 @@ def test_turn_limits_in_a_duct_narrower_than_the_swept_circle() -> None:
 
 
 def test_in_a_narrow_duct_the_robot_looks_behind_with_partial_turns() -> None:
+    from ductd.explore.mapedge import MapEdgeConfig
+
     tw = narrow_map()
-    ex = MapEdgeExplorer()
+    ex = MapEdgeExplorer(MapEdgeConfig(partial_look_turns=True))
     yaws = []
     for _ in range(3):
         goal = decide_at(ex, tw, (0.0, 0.0, 0.0))

@@ -164,6 +164,25 @@ def test_it_turns_to_the_goal_heading_at_the_end() -> None:
     assert any(c.mode == "align" for c in commands)
 
 
+@pytest.mark.parametrize("required", [True, False])
+def test_a_goal_heading_that_does_not_fit_blocks_or_is_waived(required: bool) -> None:
+    """In a 0.25 m duct no turn in place fits: a required goal heading blocks (the
+    navigator replans and reports), a wished one (the explorer asking to look behind)
+    is waived and the goal reached as the robot faces."""
+    follower = PathFollower(CONFIG)
+    follower.heading_required = required
+    follower.set_path(straight_path(0.0, 0.5), goal_yaw=math.pi)
+    pose, commands = drive(follower, duct(0.125), (0.0, 0.0, 0.0), 300)
+    assert abs(pose[0] - 0.5) <= CONFIG.xy_goal_tolerance_m
+    assert abs(pose[2]) < 0.3  # never turned round
+    if required:
+        assert commands[-1].mode == "blocked"
+        assert "goal heading" in commands[-1].reason
+    else:
+        assert commands[-1].mode == "arrived"
+        assert "no room here to turn" in commands[-1].reason
+
+
 def test_swept_circle_rule() -> None:
     assert can_turn_in_place(duct(0.3), (0.0, 0.0, 0.0), CONFIG)
     assert not can_turn_in_place(duct(0.14), (0.0, 0.0, 0.0), CONFIG)

@@ -117,6 +117,10 @@ class MapEdgeConfig:
     robot_rear_m: float = 0.11  # axle to the rear edge
     turn_margin_m: float = 0.02  # a turn in place keeps the footprint this far from walls
     min_look_turn_rad: float = 0.15  # a partial turn smaller than this shows nothing new
+    # where the map says no full turn fits, look behind with the largest turns each way
+    # (off: one "look behind" goal, turned only if the navigator finds room; partial turns
+    # hinge on half-cell wall estimates, so a replayed map can choose differently)
+    partial_look_turns: bool = False
     converge_m: float = 0.10  # successive goals closer than this are "not moving"
     converge_steps: int = 3  # ... this many times in a row: a dead end
     blacklist_radius_m: float = 0.3
@@ -595,6 +599,8 @@ class MapEdgeExplorer:
         part of a turn: then the largest turn each way that keeps the footprint clear of
         the walls (``turn_limits``): with the laser's 240 deg field of view a turn of
         ``a`` rad lets the beams reach ``a`` further back along one wall, then the other.
+        Those partial turns are made only with ``partial_look_turns``; otherwise the one
+        "look behind" goal asks for the full turn, which the navigator makes if it fits.
         """
         cfg = self.config
         self._start_xy = (pose[0], pose[1])
@@ -606,7 +612,7 @@ class MapEdgeExplorer:
             half_width_m=cfg.robot_width_m / 2.0,
             margin_m=cfg.turn_margin_m,
         )
-        if left >= math.pi - 1e-6 or right >= math.pi - 1e-6:
+        if not cfg.partial_look_turns or left >= math.pi - 1e-6 or right >= math.pi - 1e-6:
             sign = 1.0 if left >= right else -1.0
             return [("look behind", math.remainder(pose[2] + sign * math.pi, 2 * math.pi))]
         turns = []

@@ -18,8 +18,8 @@ Each ``PathFollower.compute`` call (one control cycle) does, on the current path
      ``rotate_margin_m``, or every footprint between the current and the wanted heading
      keeps ``collision_margin_m + rotate_margin_m`` (wheel slip moves the centre during a
      turn). A turn under way is re-checked for its next 0.3 rad only; if that is blocked
-     it *unwinds* back to the heading it started from (just swept, so clear) and no new
-     turn starts on that spot;
+     it *unwinds* back to the heading it started from (just swept by the body, so clear
+     whatever new laser points say) and no new turn starts on that spot;
    - target behind and no turn possible: back along the path on gentle arcs
      (``reverse_speed_m_s``), only when the caller allows it (the navigator allows it over
      floor already driven); else stop with ``needs_turn`` so the navigator can look for a
@@ -197,6 +197,8 @@ class PathFollower:
         self._arc = np.zeros(0)
         self._corner = np.zeros(0, dtype=bool)
         self.goal_yaw: float | None = None
+        #: False: the goal heading is a wish (turn to it where the turn fits, else arrive)
+        self.heading_required = True
         self.goal_xy: tuple[float, float] | None = None
         self._turn_origin = 0.0
         self._no_turn_xy = (math.inf, math.inf)
@@ -411,11 +413,6 @@ class PathFollower:
         if self.mode == "reverse":
             speed_for_look = max(speed_for_look, REVERSE_LOOKAHEAD_M / self.config.lookahead_time_s)
         target = self._target(pose, speed_for_look)
-        if to_goal < cfg.lookahead_min_m + cfg.xy_goal_tolerance_m:
-            # next to the goal, aim at the goal itself: the path ends on a cell centre near
-            # it, and steering at that point while arrival is judged at the goal makes the
-            # robot circle between the two
-            target = np.asarray(goal, dtype=np.float64)
         dx, dy = target[0] - pose[0], target[1] - pose[1]
         c, s = math.cos(pose[2]), math.sin(pose[2])
         tx, ty = c * dx + s * dy, -s * dx + c * dy
@@ -440,18 +437,11 @@ class PathFollower:
             if self.mode == "unwind":
                 back = wrap(self._turn_origin - pose[2])
                 if abs(back) > cfg.rotate_done_rad:
-                    step = math.copysign(min(abs(back), TURN_CONTINUE_RAD), back)
-                    if can_turn_in_place(
-                        local,
-                        pose,
-                        cfg,
-                        pose[2] + step,
-                        self.perimeter,
-                        centre,
-                        cfg.collision_margin_m,
-                    ):
-                        return self._turn(back, "unwind", dt_s, self._turn_limit(step, centre))
-                    return self._stop(dt_s, "wedged: cannot turn on either way", True)
+                    # back over the headings the body has just swept: that space held the
+                    # robot a moment ago, so new laser points in it (seen at the turn's new
+                    # angles, noise in front of the walls) do not stop the unwinding; slow,
+                    # as the margin is unknown
+                    return self._turn(back, "unwind", dt_s, MIN_TURN_RATE_RAD_S * 1.5)
                 self._no_turn_xy = (pose[0], pose[1])  # this turn does not fit here
                 self.mode = "blocked"
             near_failed = math.hypot(pose[0] - self._no_turn_xy[0], pose[1] - self._no_turn_xy[1])
@@ -669,6 +659,11 @@ class PathFollower:
             self.mode = "arrived"
             return self._out(0.0, 0.0, "arrived", dt_s)
         if not can_turn_in_place(local, pose, cfg, self.goal_yaw, self.perimeter):
+            if not self.heading_required:
+                self.mode = "arrived"
+                return self._out(
+                    0.0, 0.0, "arrived", dt_s, "goal reached; no room here to turn to its heading"
+                )
             self.mode = "blocked"
             return self._out(
                 0.0, 0.0, "blocked", dt_s, "cannot turn in place to the goal heading here"

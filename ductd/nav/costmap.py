@@ -967,15 +967,12 @@ class LocalCostmap:
         tree = self._kdtree()
         if tree is not None:
             found, _ = tree.query(pts, k=1, distance_upper_bound=cap_m)
-            # points are about a voxel apart along a wall (up to a voxel diagonal), so the
-            # wall line between two of them can pass up to half that spacing closer than
-            # the nearest point *along* the wall: at distance ``found`` from that point, the
-            # line is at least sqrt(found^2 - gap^2) away. Right at the wall that is the
-            # whole half-gap; at a turning robot's 0.14 m it is a fraction of a millimetre
-            gap = VOXEL_M * math.sqrt(2.0) / 2.0
-            with np.errstate(invalid="ignore"):
-                line = np.sqrt(np.maximum(found * found - gap * gap, 0.0))
-            d = np.minimum(d, np.where(np.isfinite(found), line, np.inf))
+            # points are a voxel apart along a wall: a point on the wall line can be half
+            # a voxel from the nearest of them, so that much is taken off (conservative:
+            # at a turning robot's 0.14 m the true bound is a fraction of a millimetre, but
+            # the extra 5 mm keeps it from starting turns in a 0.30 m duct, where the
+            # swept circle has 7 mm to spare and the noisy points end the turn half-way)
+            d = np.minimum(d, np.maximum(found - VOXEL_M / 2.0, 0.0))
         if len(self.hazards):
             d = np.minimum(d, self.hazards.distance_m(pts))
         return np.asarray(d, dtype=np.float64)

@@ -327,8 +327,13 @@ class Navigator:
 
     # ------------------------------------------------------------------ goals
 
-    def set_goal(self, x: float, y: float, yaw: float | None = None) -> GoalReply:
-        """Accept a goal (map frame) or refuse it with the reason, changing nothing."""
+    def set_goal(
+        self, x: float, y: float, yaw: float | None = None, *, heading_required: bool = True
+    ) -> GoalReply:
+        """Accept a goal (map frame) or refuse it with the reason, changing nothing.
+        ``heading_required`` False makes ``yaw`` a wish: the robot turns to it on arrival
+        where the turn fits, and otherwise arrives facing as it is (the explorer asking
+        to look somewhere, in a duct too narrow to turn in)."""
         for name, value in (("x", x), ("y", y)):
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 return GoalReply(False, f"goal {name} must be a finite number, got {value!r}")
@@ -353,6 +358,7 @@ class Navigator:
         self.plan = None
         self.path = _EMPTY
         self.follower.clear()
+        self.follower.heading_required = heading_required
         self.recovery.reset()
         self._dead_end = None
         self._next_replan_s = -math.inf
@@ -472,7 +478,7 @@ class Navigator:
         )
         if command.mode == "arrived":
             self.status = "succeeded"
-            self.reason = "goal reached"
+            self.reason = command.reason or "goal reached"
             self.follower.reset_motion()
             return self._output(0.0, 0.0, self.reason, replanned=replanned, mode="arrived")
         if command.mode == "blocked" and now_s - self._last_blocked_replan_s >= BLOCKED_REPLAN_S:

@@ -433,9 +433,12 @@ class MissionTask:
         elif isinstance(action, fsm.ChooseGoal):
             self._want_goal = True
         elif isinstance(action, fsm.Navigate):
-            # the explorer's wish to face a way on arrival is not passed on: in a duct
-            # narrower than the robot's swept circle it cannot turn in place there
-            self._goal_to(now_s, action.x_m, action.y_m)
+            # the explorer's wish to face a way on arrival (to look behind at the start, at
+            # a frontier beside the robot) is passed on as a wish: where the turn does not
+            # fit (a duct narrower than the swept circle), the robot arrives as it faces
+            decision = self._decision
+            yaw = getattr(decision, "yaw_rad", None) if decision is not None else None
+            self._goal_to(now_s, action.x_m, action.y_m, yaw)
         elif isinstance(action, fsm.NavigateHome):
             self._goal_to(now_s, 0.0, 0.0)
         elif isinstance(action, (fsm.TurnAround, fsm.RotateRecovery)):
@@ -460,13 +463,13 @@ class MissionTask:
                 x, y, _ = self._pose()
                 self.record.hazards.append(Hazard("stuck", x, y, now_s))
 
-    def _goal_to(self, now_s: float, x: float, y: float) -> None:
+    def _goal_to(self, now_s: float, x: float, y: float, yaw: float | None = None) -> None:
         self._refresh_map_towards(x, y)
-        reply = self.navigator.set_goal(x, y)
+        reply = self.navigator.set_goal(x, y, yaw, heading_required=False)
         if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
             # an explorer's goal at a wall (the mean of an opening beside a corner, the
             # start pose after drift): the nearest cell the robot's centre may be on
-            reply = self.navigator.set_goal(near[0], near[1])
+            reply = self.navigator.set_goal(near[0], near[1], yaw, heading_required=False)
         self._goal = (x, y)
         self.record.goals += 1
         if not reply.accepted:
