@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -129,7 +130,8 @@ def test_every_escape_fits_the_duct_and_gains(
     width: float, y: float, yaw: float, tx: float, ty: float
 ) -> None:
     """Whatever the pose and target, an escape found keeps the body inside the true duct
-    at every footprint of its turn and leg, and ends at least MIN_GAIN_M nearer."""
+    at every footprint of its turn and leg, and ends at least MIN_GAIN_M nearer (or,
+    from closer to the walls than the margin, straight out to a pose clear of it)."""
     pose = (0.0, y, yaw)
     if true_body_clearance(width, pose) < 0.005:
         return  # the robot cannot stand there
@@ -145,4 +147,33 @@ def test_every_escape_fits_the_duct_and_gains(
         assert true_body_clearance(width, p) > 0.0
     before = math.hypot(tx, ty - y)
     after = math.hypot(escape.end_xy[0] - tx, escape.end_xy[1] - ty)
-    assert before - after >= MIN_GAIN_M - 1e-9
+    if clearance(local, np.array([pose]))[0] >= CONFIG.collision_margin_m:
+        assert before - after >= MIN_GAIN_M - 1e-9
+    else:  # leaving a contact: straight out, to a pose clear of the margin
+        assert escape.yaw_rad == pytest.approx(yaw)
+        end = np.array([[escape.end_xy[0], escape.end_xy[1], escape.yaw_rad]])
+        assert clearance(local, end)[0] >= CONFIG.collision_margin_m
+
+
+def test_from_a_contact_it_moves_away_while_the_clearance_grows() -> None:
+    """Skewed 0.3 rad with the front corner 1 mm from a 0.30 m duct's wall (closer than
+    the margin by the costmap's estimate: every move "collides" from its first step), the
+    robot still gets out: by footprints each clearer than the last, to a pose clear of
+    the margin, without touching the true wall on the way."""
+    local = duct_costmap(0.30)
+    half = 0.15
+    corner_y = CONFIG.footprint_front_m * math.sin(0.3) + CONFIG.footprint_half_width_m * math.cos(
+        0.3
+    )
+    pose = (0.0, half - corner_y - 0.001, 0.3)
+    assert clearance(local, np.array([pose]))[0] < CONFIG.collision_margin_m
+    escape = search(local, pose, (0.3, 0.0), lambda xy: np.ones(len(xy), dtype=bool))
+    assert escape is not None
+    end = np.array([[escape.end_xy[0], escape.end_xy[1], escape.yaw_rad]])
+    assert clearance(local, end)[0] >= CONFIG.collision_margin_m
+    width = 2 * half
+    for a in np.linspace(0.0, escape.yaw_rad - pose[2], 10):
+        assert true_body_clearance(width, (0.0, pose[1], pose[2] + a)) > 0.0
+    for d in np.linspace(0.0, escape.leg_m, 10):
+        p = (d * math.cos(escape.yaw_rad), pose[1] + d * math.sin(escape.yaw_rad), escape.yaw_rad)
+        assert true_body_clearance(width, p) > 0.0

@@ -77,6 +77,8 @@ TURN_CONTINUE_RAD = 0.3
 TURN_CHECK_STEP_RAD = 0.1
 #: An escape manoeuvre not finished in this long is dropped.
 ESCAPE_TIMEOUT_S = 20.0
+#: Leaving a contact, an escape is dropped when the clearance falls this much below its best.
+ESCAPE_BACKSLIDE_M = 0.002
 #: An escape's straight leg ends this close to its length.
 ESCAPE_LEG_DONE_M = 0.005
 
@@ -208,6 +210,7 @@ class PathFollower:
         self.escape: Escape | None = None
         self._escape_leg_from: tuple[float, float] | None = None
         self._escape_s = 0.0
+        self._escape_clear = -math.inf  # best body clearance seen during the escape
 
     # -- the path ---------------------------------------------------------------------
 
@@ -324,6 +327,7 @@ class PathFollower:
         if escape is None:
             return command
         self.escape, self._escape_leg_from, self._escape_s = escape, None, 0.0
+        self._escape_clear = -math.inf
         return self._run_escape(pose, dt_s, local) or command
 
     def drop_escape(self) -> None:
@@ -353,6 +357,14 @@ class PathFollower:
         if self._escape_s > ESCAPE_TIMEOUT_S:
             self.drop_escape()
             return None
+        # closer to the points than the margin (leaving a contact): the manoeuvre was
+        # searched footprint by footprint; it goes on while the clearance keeps growing
+        here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])
+        leaving = here < cfg.collision_margin_m
+        if leaving and here < self._escape_clear - ESCAPE_BACKSLIDE_M:
+            self.drop_escape()
+            return None
+        self._escape_clear = max(self._escape_clear, here)
         if self._escape_leg_from is None:
             error = wrap(escape.yaw_rad - pose[2])
             if abs(error) > cfg.rotate_done_rad / 2:
@@ -376,6 +388,11 @@ class PathFollower:
         speed = min(cfg.min_speed_m_s + 0.5 * left, top)
         mode = "reverse" if backwards else "follow"
         ahead = -1.0 if backwards else 1.0
+        if leaving:
+            slow = -cfg.min_speed_m_s if backwards else cfg.min_speed_m_s
+            out = self._out(slow, 0.0, mode, dt_s)
+            self.mode = mode
+            return Command(out.v_m_s, out.w_rad_s, mode, reason)
         drive = self._arc_motion(
             pose, -speed if backwards else speed, ahead, 0.0, 1.0, left, local, dt_s, mode
         )

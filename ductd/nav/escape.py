@@ -17,6 +17,16 @@ each footprint ``LEG_SAMPLE_M`` apart keeping ``leg_margin_m``. The manoeuvre wh
 is nearest the target wins (a little is charged per radian turned and for backing) if it
 brings the robot at least ``MIN_GAIN_M`` nearer; otherwise there is none.
 
+A robot already closer to the laser points than the margins (its corner against a wall's
+noisy points after slip: every motion "collides" from the first step) may still back or
+drive straight out, without turning: along such a leg each footprint below the margin
+must be at least ``ESCAPE_STEP_M`` clearer than the one before it (or still in contact,
+at zero, before the first clearer one: the costmap cannot tell the last millimetres), and
+the leg must end clear of the margin. Along a wall that is locally straight, clearance
+changes monotonically along a straight leg, so such a leg only moves away from it. The
+shortest such leg is taken (the least motion that frees the robot; the nearer the target
+among equal ones), whether or not it gains: following resumes from there.
+
 All of it is one batch of footprint look-ups in the local costmap (a few thousand
 points): about a millisecond, and only when the follower is blocked.
 """
@@ -45,6 +55,8 @@ LEG_SAMPLE_M = 0.01
 MAX_LEG_M = 0.15
 #: A manoeuvre must bring the robot at least this much nearer the target.
 MIN_GAIN_M = 0.02
+#: Below a margin, each footprint of a manoeuvre must be this much clearer than the last.
+ESCAPE_STEP_M = 0.001
 #: Score = distance left to the target + these charges.
 TURN_CHARGE_M_PER_RAD = 0.01
 REVERSE_CHARGE_M = 0.01
@@ -64,10 +76,19 @@ class Escape:
         return f"turn to {self.yaw_rad:.2f} rad, {abs(self.leg_m):.2f} m {way}"
 
 
-def _cumulative_ok(clear: FloatArray, margin_m: float) -> BoolArray:
-    """Along axis 1 (increasing distance from the start): reachable while every sample
-    so far keeps the margin."""
-    return np.asarray(np.logical_and.accumulate(clear >= margin_m, axis=1), dtype=bool)
+def _cumulative_ok(
+    clear: FloatArray, margin_m: float, start: FloatArray | None = None
+) -> BoolArray:
+    """Along axis 1 (increasing distance from the start): reachable while every sample so
+    far keeps the margin. With ``start`` (the clearance per row where the motion starts,
+    below the margin: leaving a contact) a sample may instead be ``ESCAPE_STEP_M`` clearer
+    than the one before it, or at zero while every one before it was."""
+    if start is None:
+        return np.asarray(np.logical_and.accumulate(clear >= margin_m, axis=1), dtype=bool)
+    before = np.concatenate([np.asarray(start, dtype=np.float64)[:, None], clear[:, :-1]], axis=1)
+    in_contact = np.logical_and.accumulate(before <= 0.0, axis=1) & (clear <= 0.0)
+    step_ok = (clear >= margin_m) | (clear >= before + ESCAPE_STEP_M) | in_contact
+    return np.asarray(np.logical_and.accumulate(step_ok, axis=1), dtype=bool)
 
 
 def find_escape(
@@ -89,6 +110,7 @@ def find_escape(
     x, y, yaw = pose
     tx, ty = target_xy
     start_d = math.hypot(tx - x, ty - y)
+    here = float(footprint_clearance(local, np.array([pose], dtype=np.float64))[0])
 
     # the turn: clearance of the footprint at every sampled heading, out both ways
     n_turn = round(MAX_TURN_RAD / TURN_SAMPLE_RAD)
@@ -100,8 +122,12 @@ def find_escape(
     every = max(1, round(HEADING_STEP_RAD / TURN_SAMPLE_RAD))
     picks = np.arange(every - 1, n_turn, every)
     headings = np.concatenate([[0.0], offsets[picks], -offsets[picks]])
+    stuck = here < leg_margin_m  # touching now: straight out only, no turn
     reachable = np.concatenate([[True], turn_ok[0, picks], turn_ok[1, picks]])
-    headings = headings[reachable]
+    if stuck:
+        reachable[1:] = False
+    at_heading = np.concatenate([[here], turn_clear[0, picks], turn_clear[1, picks]])
+    headings, at_heading = headings[reachable], at_heading[reachable]
     yaws = yaw + headings
 
     # the legs from each reachable heading, forward and back
@@ -113,9 +139,10 @@ def find_escape(
     poses = np.column_stack([ex.ravel(), ey.ravel(), np.repeat(yaws, len(legs))])
     clear = footprint_clearance(local, poses).reshape(len(yaws), len(legs))
     ok = np.zeros_like(clear, dtype=bool)
-    ok[:, :n_leg] = _cumulative_ok(clear[:, :n_leg], leg_margin_m)
+    start = at_heading if stuck else None
+    ok[:, :n_leg] = _cumulative_ok(clear[:, :n_leg], leg_margin_m, start)
     if floor_known is not None:
-        back = _cumulative_ok(clear[:, n_leg:], leg_margin_m)
+        back = _cumulative_ok(clear[:, n_leg:], leg_margin_m, start)
         # the rear edge (centre and both corners) leads when backing: over driven floor only
         rear = []
         for side in (0.0, half_width_m - 0.01, -(half_width_m - 0.01)):
@@ -124,14 +151,20 @@ def find_escape(
             rear.append(floor_known(np.column_stack([rx.ravel(), ry.ravel()])))
         known = np.logical_and.reduce(rear).reshape(len(yaws), n_leg)
         ok[:, n_leg:] = back & np.logical_and.accumulate(known, axis=1)
+    # touching now: only legs that end clear of the margin count, gain or not
+    if stuck:
+        ok &= clear >= leg_margin_m
     if not ok.any():
         return None
     dist = np.hypot(tx - ex, ty - ey)
-    score = dist + TURN_CHARGE_M_PER_RAD * np.abs(headings)[:, None]
-    score = score + np.where(legs < 0, REVERSE_CHARGE_M, 0.0)[None, :]
+    if stuck:
+        score = np.abs(legs)[None, :] + 1e-3 * dist
+    else:
+        score = dist + TURN_CHARGE_M_PER_RAD * np.abs(headings)[:, None]
+        score = score + np.where(legs < 0, REVERSE_CHARGE_M, 0.0)[None, :]
     score = np.where(ok, score, np.inf)
     i, j = np.unravel_index(int(np.argmin(score)), score.shape)
     gain = start_d - float(dist[i, j])
-    if not math.isfinite(float(score[i, j])) or gain < MIN_GAIN_M:
+    if not math.isfinite(float(score[i, j])) or (gain < MIN_GAIN_M and not stuck):
         return None
     return Escape(float(yaws[i]), float(legs[j]), (float(ex[i, j]), float(ey[i, j])), gain)

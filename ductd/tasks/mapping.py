@@ -48,6 +48,7 @@ from drivers.spec import LaserSpec
 from ..bus import topics
 from ..bus.session import Bus, Publisher, Subscription
 from ..fusion.estimator import PoseEstimator
+from ..slam.dropouts import no_return_reach_m
 from ..slam.grid import OccupancyGrid
 from ..slam.mapio import SnapshotWriter, atomic_write_bytes, write_map
 from ..slam.pipeline import ScanOutcome, Slam, SlamConfig, scan_points
@@ -155,8 +156,9 @@ class MapKeeper:
         every scan, so the space the robot is about to drive through is free as soon as
         it has been seen (a keyframe alone, one view, often leaves it unknown). A beam
         with no return clears ``no_return_clear_m`` along it (no hit): straight down a
-        long duct nothing is in range, yet the centre of the duct ahead is open; the
-        walls, hit by many beams, outweigh a specular miss. Rebuilds after loop closures
+        long duct nothing is in range, yet the centre of the duct ahead is open. A short
+        run of missing beams between two returns is a dropout on the wall and clears
+        only to the nearer neighbour's range (``slam.dropouts``). Rebuilds after loop closures
         and the final map use the keyframes only."""
         cfg = self.slam.config
         r = np.asarray(ranges_m, dtype=np.float64)
@@ -164,7 +166,9 @@ class MapKeeper:
             hit = np.isfinite(r) & (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
             missing = ~np.isfinite(r) | (r > cfg.max_range_m)
         use = hit | missing
-        reach = np.where(hit, r, no_return_clear_m)[use]
+        # a lone missing beam between two returns is a dropout on a wall, not open space:
+        # it clears only to its neighbours' range, never through the wall
+        reach = no_return_reach_m(np.where(hit, r, np.nan), hit, no_return_clear_m)[use]
         a = np.asarray(angles_rad, dtype=np.float64)[use] + laser_pose[2]
         local = np.column_stack(
             [laser_pose[0] + reach * np.cos(a), laser_pose[1] + reach * np.sin(a)]
