@@ -126,10 +126,10 @@ class NavConfig(BaseModel):
     contact_spans_duct: bool = Field(
         True,
         description=(
-            "a bump, a low bar or a bumper contact at the arm tip (not a laser-seen wall) "
-            "is marked across the duct, wall to wall, as holes are (bars hang across "
-            "ducts and bumps lie across them: a single disc would send the robot round it, "
-            "into the same obstacle a few centimetres aside)"
+            "a bump or a low bar at the arm tip, or a bumper contact (not a laser-seen "
+            "wall) met driving straight on, is marked across the duct, wall to wall, as "
+            "holes are (bars hang across ducts and bumps lie across them: a single disc "
+            "would send the robot round it, into the same obstacle a few centimetres aside)"
         ),
     )
     contact_radius_m: float = Field(

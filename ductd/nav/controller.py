@@ -259,6 +259,11 @@ class PathFollower:
         self.index = 0
         self.mode = "idle"
 
+    @property
+    def last_command(self) -> tuple[float, float]:
+        """The (v, w) of the last command (after the ramps)."""
+        return self._last
+
     def reset_motion(self, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
         """Forget the previous command (the ramps start from ``velocity``)."""
         self._last = (float(velocity[0]), float(velocity[1]))

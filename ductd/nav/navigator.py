@@ -93,6 +93,8 @@ _EMPTY.flags.writeable = False
 #: A hole is marked across the duct at most this far either side of the tip, up to where
 #: the laser sees a wall (within this distance of a laser point).
 HOLE_SPAN_M = 0.7
+#: A bumper contact spans the duct only when met driving on at most this turn rate.
+CONTACT_SPAN_MAX_TURN_RAD_S = 0.15
 HOLE_WALL_M = 0.02
 #: A turning spot is looked for this far around the robot, with this much clearance to
 #: spare beyond what a turn needs; its detour is kept at least this long before replanning.
@@ -288,8 +290,16 @@ class Navigator:
     def _mark_obstacle(
         self, now_s: float, kind: str, tip_xy: tuple[float, float]
     ) -> list[Hazard | None]:
-        """A bump, bar or contact at the tip: across the duct when ``contact_spans_duct``."""
-        spots = self._across_duct(tip_xy) if self.config.contact_spans_duct else [tip_xy]
+        """A bump, bar or contact at the tip: across the duct when ``contact_spans_duct``.
+
+        The floor and ceiling sensors name what they found; a bumper contact is only
+        known to be something ahead when the robot was driving straight on into it (in a
+        turn or a manoeuvre at a tight corner the arm also touches walls the laser points
+        do not quite explain): otherwise it stays a disc at the tip."""
+        v, w = self.follower.last_command
+        head_on = v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S
+        span = self.config.contact_spans_duct and (kind != "contact" or head_on)
+        spots = self._across_duct(tip_xy) if span else [tip_xy]
         return [self.mark_hazard(now_s, kind, xy) for xy in spots]
 
     def _across_duct(self, tip_xy: tuple[float, float]) -> list[tuple[float, float]]:
