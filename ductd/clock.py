@@ -6,7 +6,8 @@
   time-scale factor (simulated seconds per wall second), or, in fast-forward mode, as
   soon as every task is waiting (nothing else is ready to run on the event loop).
 
-:func:`sleep_until_or_set` waits on either clock for a time or an event, whichever first.
+:func:`sleep_until_or_set` waits on either clock for a time or an event, whichever first
+(a :class:`Wakeup` event: without helper tasks).
 """
 
 from __future__ import annotations
@@ -15,20 +16,63 @@ import asyncio
 import contextlib
 import heapq
 import itertools
+import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from drivers.base import Clock
+
+
+class Wakeup(asyncio.Event):
+    """An ``asyncio.Event`` that :func:`sleep_until_or_set` waits on together with the
+    clock without any helper task: :meth:`set` also completes the futures handed to
+    :meth:`notify` (the motor task waits so twenty times a second)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._notified: list[asyncio.Future[None]] = []
+
+    def set(self) -> None:
+        super().set()
+        notified, self._notified = self._notified, []
+        for future in notified:
+            if not future.done():
+                future.set_result(None)
+
+    def notify(self, future: asyncio.Future[None]) -> None:
+        """Complete ``future`` when the event is set (at once if it is)."""
+        if self.is_set():
+            if not future.done():
+                future.set_result(None)
+        else:
+            self._notified.append(future)
+
+    def forget(self, future: asyncio.Future[None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._notified.remove(future)
 
 
 async def sleep_until_or_set(clock: Clock, t_s: float, event: asyncio.Event) -> bool:
     """Wait until ``clock`` reads ``t_s`` or until ``event`` is set; True if the event was.
 
-    Either clock: the sleep and the event wait run as two child tasks, and the one still
-    waiting is cancelled (a cancelled ``SimClock`` wake-up is dropped from its heap).
+    A :class:`Wakeup` on one of this module's clocks: one future, completed by whichever
+    comes first (the clock's ``wake_at``, the event's ``notify``). Otherwise the sleep and
+    the event wait run as two child tasks, and the one still waiting is cancelled (a
+    cancelled ``SimClock`` wake-up is dropped from its heap).
     """
     if event.is_set():
         return True
+    wake_at = getattr(clock, "wake_at", None)
+    if isinstance(event, Wakeup) and wake_at is not None:
+        future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        event.notify(future)
+        cancel = wake_at(t_s, future)
+        try:
+            await future
+        finally:
+            cancel()
+            event.forget(future)
+        return event.is_set()
     async with asyncio.TaskGroup() as tg:
         sleeper = tg.create_task(clock.sleep_until(t_s))
         waiter = tg.create_task(event.wait())
@@ -50,6 +94,21 @@ class WallClock:
     async def sleep_until(self, t_s: float) -> None:
         await asyncio.sleep(max(0.0, t_s - self.now()))
 
+    def wake_at(self, t_s: float, future: asyncio.Future[None]) -> Callable[[], None]:
+        """Complete ``future`` once the clock reads ``t_s``; returns what cancels that."""
+        loop = asyncio.get_running_loop()
+        handle = loop.call_later(max(0.0, t_s - self.now()), _complete, future)
+        return handle.cancel
+
+
+def _complete(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
+def _nothing() -> None:
+    pass
+
 
 class SimClock:
     """Simulated time, advanced by :meth:`run` (a task of the supervisor).
@@ -62,6 +121,11 @@ class SimClock:
     #: In paced mode, fall behind by more than this (wall seconds) and the clock stops
     #: trying to catch up: it slows down instead of bursting through simulated time.
     MAX_LAG_S = 0.02
+    #: Wake-ups due within this much (simulated seconds) of the earliest are woken with
+    #: it, all at the latest of their times (never early): the tasks' schedules at 50, 25,
+    #: 20 and 10 Hz meet at the same instants, except for the last bits of their float
+    #: sums, and one step of the clock instead of several serves them.
+    COALESCE_S = 1e-6
 
     def __init__(self, *, time_scale: float = 1.0, fast_forward: bool = False) -> None:
         if not time_scale > 0.0:
@@ -72,6 +136,9 @@ class SimClock:
         self._waiters: list[tuple[float, int, asyncio.Future[None]]] = []
         self._order = itertools.count()
         self._new_waiter = asyncio.Event()
+        #: A new wake-up earlier than this wakes the clock's task (paced: the time it
+        #: sleeps towards; a later one is served when it wakes anyway).
+        self._wake_before_s = math.inf
         self._busy = 0
         self._released = asyncio.Event()
         self._released.set()
@@ -88,8 +155,21 @@ class SimClock:
             return
         future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         heapq.heappush(self._waiters, (t_s, next(self._order), future))
-        self._new_waiter.set()
+        if t_s < self._wake_before_s:
+            self._new_waiter.set()
         await future
+
+    def wake_at(self, t_s: float, future: asyncio.Future[None]) -> Callable[[], None]:
+        """Complete ``future`` once the clock reads ``t_s`` (with the other wake-ups then
+        due; one already due, on the loop's next turn, as ``sleep_until`` yields once);
+        returns what cancels that (nothing to undo: a done future leaves the heap)."""
+        if t_s <= self._now_s:
+            handle = asyncio.get_running_loop().call_soon(_complete, future)
+            return handle.cancel
+        heapq.heappush(self._waiters, (t_s, next(self._order), future))
+        if t_s < self._wake_before_s:
+            self._new_waiter.set()
+        return _nothing
 
     @contextlib.contextmanager
     def busy(self) -> Iterator[None]:
@@ -133,19 +213,23 @@ class SimClock:
                     # on Python 3.11 it can swallow the cancellation that stops the clock.)
                     self._new_waiter.clear()
                     timer = loop.call_at(wall_due, self._new_waiter.set)
+                    self._wake_before_s = t_next
                     try:
                         await self._new_waiter.wait()
                     finally:
+                        self._wake_before_s = math.inf
                         timer.cancel()
                     continue  # woke early for a new waiter, or on time: re-examine the heap
             self._advance_to(t_next)
 
     def _advance_to(self, t_s: float) -> None:
-        self._now_s = max(self._now_s, t_s)
-        while self._waiters and self._waiters[0][0] <= self._now_s:
-            _, _, future = heapq.heappop(self._waiters)
-            if not future.done():
+        limit_s = max(self._now_s, t_s) + self.COALESCE_S
+        while self._waiters and self._waiters[0][0] <= limit_s:
+            due_s, _, future = heapq.heappop(self._waiters)
+            if not future.done():  # (a cancelled sleeper is dropped)
+                self._now_s = max(self._now_s, t_s, due_s)
                 future.set_result(None)
+        self._now_s = max(self._now_s, t_s)
 
     def _drop_cancelled(self) -> None:
         while self._waiters and self._waiters[0][2].done():

@@ -6,7 +6,9 @@ import asyncio
 import contextlib
 import time
 
-from ductd.clock import SimClock, WallClock
+import pytest
+
+from ductd.clock import SimClock, Wakeup, WallClock, sleep_until_or_set
 
 
 async def _with_clock(clock: SimClock, main: object) -> object:
@@ -144,3 +146,62 @@ def test_cancelling_the_paced_clock_stops_it() -> None:
         return runner.cancelled()
 
     assert asyncio.run(main())
+
+
+def test_wakeups_a_float_rounding_apart_share_one_step_and_none_is_early() -> None:
+    clock = SimClock(fast_forward=True)
+    woke: list[tuple[str, float]] = []
+    summed = 0.1 + 0.2  # 0.30000000000000004: one schedule's float sum, another's 0.3
+
+    async def sleeper(name: str, t: float) -> None:
+        await clock.sleep_until(t)
+        woke.append((name, clock.now()))
+
+    async def main() -> None:
+        await asyncio.gather(sleeper("a", summed), sleeper("b", 0.3), sleeper("c", 0.4))
+
+    assert summed > 0.3
+    asyncio.run(_with_clock(clock, main()))  # type: ignore[arg-type]
+    # one step for both, at the later of the two times: b a bit late, neither early
+    assert woke == [("b", summed), ("a", summed), ("c", 0.4)]
+
+
+@pytest.mark.parametrize("fast_forward", [True, False])
+def test_a_wakeup_event_ends_the_wait_without_helper_tasks(fast_forward: bool) -> None:
+    clock = SimClock(fast_forward=fast_forward, time_scale=20.0)
+    event = Wakeup()
+    seen: list[tuple[bool, float, int]] = []
+
+    async def waiter() -> None:
+        for until_s in (0.5, 1.0, 1.5):
+            before = len(asyncio.all_tasks())
+            woken = await sleep_until_or_set(clock, until_s, event)
+            seen.append((woken, round(clock.now(), 6), len(asyncio.all_tasks()) - before))
+            event.clear()
+
+    async def setter() -> None:
+        await clock.sleep_until(0.75)
+        event.set()
+
+    async def main() -> None:
+        await asyncio.gather(waiter(), setter())
+
+    asyncio.run(_with_clock(clock, main()))  # type: ignore[arg-type]
+    # the time, then the event (at 0.75, before 1.0), then the time again
+    assert [(w, t) for w, t, _ in seen] == [(False, 0.5), (True, 0.75), (False, 1.5)]
+    assert all(extra <= 0 for _, _, extra in seen)  # (the setter's task ends meanwhile)
+
+
+def test_a_wakeup_on_the_wall_clock() -> None:
+    clock = WallClock()
+    event = Wakeup()
+
+    async def main() -> tuple[bool, bool]:
+        timed_out = await sleep_until_or_set(clock, clock.now() + 0.01, event)
+        asyncio.get_running_loop().call_later(0.01, event.set)
+        woken = await sleep_until_or_set(clock, clock.now() + 5.0, event)
+        return timed_out, woken
+
+    start = time.monotonic()
+    assert asyncio.run(main()) == (False, True)
+    assert time.monotonic() - start < 2.0

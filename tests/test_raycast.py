@@ -10,6 +10,7 @@ import shapely
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from drivers.sim import raycast
 from drivers.sim.geometry import SegmentIndex
 from drivers.sim.raycast import cast_rays, point_segment_distances, segments_near
 
@@ -107,6 +108,29 @@ def test_matches_a_brute_force_reference(
         far = reference_range(origin, angle, segs, max_range_m - TOLERANCE_M, -TOLERANCE_M)
         assert near - TOLERANCE_M <= got, (angle, got, near, far)
         assert got <= far + TOLERANCE_M, (angle, got, near, far)
+
+
+def test_nearest_segments_first_gives_the_ranges_of_every_pair_tried(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Hundreds of segments (a large network's, around a scanner in a duct): the two
+    passes (``NEAREST_FIRST``) give exactly what trying every beam at every one gives."""
+    rng = np.random.default_rng(5)
+    duct = np.array([[-3.0, -0.2, 3.0, -0.2], [-3.0, 0.2, 3.0, 0.2], [3.0, -0.2, 3.0, 0.2]])
+    starts = rng.uniform(-8.0, 8.0, (300, 2))
+    ends = starts + rng.uniform(-1.5, 1.5, (300, 2))
+    beyond = np.hstack([starts, ends])
+    beyond = beyond[np.minimum(np.abs(beyond[:, 1]), np.abs(beyond[:, 3])) > 0.5]
+    segs = np.vstack([duct, beyond])
+    angles = np.linspace(-2.0944, 2.0944, 682)
+    for origin, yaw, max_range_m in [((0.0, 0.0), 0.0, 5.6), ((1.0, 0.1), 2.5, 8.0)]:
+        fast = cast_rays(origin, angles + yaw, segs, max_range_m)
+        monkeypatch.setattr(raycast, "NEAREST_FIRST", 10**6)
+        every = cast_rays(origin, angles + yaw, segs, max_range_m)
+        monkeypatch.undo()
+        assert np.array_equal(fast, every)
+        assert np.isfinite(fast).mean() > 0.5  # the duct's walls stop most beams
+        assert (fast > 1.0).any()  # and some, out of the duct, went on to farther ones
 
 
 @settings(max_examples=50, deadline=None)

@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ductd.slam.grid import FREE, OCCUPIED, TILE_CELLS, UNKNOWN, GridConfig, OccupancyGrid
+from ductd.slam.grid import (
+    FREE,
+    OCCUPIED,
+    TILE_CELLS,
+    UNKNOWN,
+    GridConfig,
+    OccupancyGrid,
+    _mark,
+    _ray_mask,
+    ray_samples,
+)
 
 
 def _cell(grid: OccupancyGrid, x: float, y: float) -> float:
@@ -103,3 +113,24 @@ def test_far_tiles_are_dropped() -> None:
     assert grid.drop_tiles_beyond([40.0, 0.0], 5.0) > 0
     assert grid.tile_count < before
     assert _cell(grid, 41.0, 0.0) > 0.0
+
+
+@pytest.mark.parametrize("step_cells", [1.0, 0.5])
+def test_the_fused_ray_mask_marks_the_cells_of_the_ray_samples(step_cells: float) -> None:
+    """``insert_scan`` clears with ``_ray_mask``: exactly the cells of ``ray_samples``."""
+    rng = np.random.default_rng(2)
+    res = 0.05
+    for _ in range(20):
+        origin = rng.uniform(-3.0, 3.0, 2)
+        angles = rng.uniform(-np.pi, np.pi, 300)
+        reach = rng.uniform(0.0, 6.0, 300)
+        reach[:5] = 0.0  # beams of no length
+        ends = origin + np.column_stack([reach * np.cos(angles), reach * np.sin(angles)])
+        lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
+        hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
+        nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+        samples = ray_samples(origin, ends, step_cells, res, res * 0.5)
+        expected = _mark(samples, lo, nx, ny, res)
+        got = _ray_mask(origin, ends, step_cells, res, res * 0.5, lo, nx, ny)
+        assert expected.any()
+        assert np.array_equal(got, expected)

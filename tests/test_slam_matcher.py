@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from ductd.slam.grid import OccupancyGrid
 from ductd.slam.matcher import (
@@ -12,6 +13,7 @@ from ductd.slam.matcher import (
     MatcherConfig,
     SearchWindow,
     correlative_search,
+    dilate_cross,
     match_scan,
     scan_normals,
 )
@@ -190,3 +192,11 @@ def test_search_covariance_spreads_along_a_corridor_only() -> None:
     truth = np.array([1.1, 0.35, 0.12])
     found = correlative_search(room, points(scan(ROOM, truth, noise_m=0.01, rng=rng)), truth)
     assert np.sqrt(np.linalg.eigvalsh(found.covariance[:2, :2]).max()) < 0.05
+
+
+@pytest.mark.parametrize("shape", [(285, 285), (1, 6), (6, 1), (2, 2), (40, 7)])
+def test_the_known_mask_dilation_is_scipys(shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(sum(shape))
+    for density in (0.02, 0.3):
+        mask = rng.random(shape) < density
+        assert np.array_equal(dilate_cross(mask), ndimage.binary_dilation(mask))

@@ -9,6 +9,14 @@ segment runs from ``p`` to ``p + e``. They meet where ``origin + t d = p + u e``
 
 The range of a beam is the smallest such ``t`` over all segments. Both are computed for
 a (beams x segments) grid by broadcasting: no Python loop over beams or segments.
+
+Nearest segments first: no hit on a segment is nearer than the segment's distance from
+the origin, so the beams are cast at the ``NEAREST_FIRST`` nearest segments, and only
+the beams that went farther than the next segment's distance are cast again at the
+segments nearer than their range. Inside a duct the walls around the robot stop almost
+every beam, and the many segments of the ducts beyond them (a few hundred in a large
+network) are tried by the few beams along the duct only. The result is the same: each
+beam's range is the minimum over every segment that could be nearer.
 """
 
 from __future__ import annotations
@@ -31,6 +39,10 @@ class SpatialIndex(Protocol):
 #: Pairs (beams x segments) evaluated per block. Temporaries of a block stay below the
 #: allocator's mmap threshold (~128 KB), which makes a large speed difference.
 _PAIRS_PER_BLOCK = 16384
+#: Segments the first pass casts every beam at (the nearest to the origin).
+NEAREST_FIRST = 16
+#: Slack (m) comparing a float32 hit distance with a float64 segment distance.
+_DISTANCE_SLACK_M = 1e-4
 
 
 def cast_rays(
@@ -51,7 +63,30 @@ def cast_rays(
     ranges = np.full(angles.shape, np.inf)
     if segs.shape[0] == 0 or angles.size == 0:
         return ranges
+    if segs.shape[0] > NEAREST_FIRST:
+        near_m = point_segment_distances(np.array([ox]), np.array([oy]), segs)[0]
+        order = np.argsort(near_m, kind="stable")
+        order = order[near_m[order] <= max_range_m + _DISTANCE_SLACK_M]  # none beyond range
+        segs, near_m = segs[order], near_m[order]
+    if segs.shape[0] <= NEAREST_FIRST:
+        ranges = _cast(ox, oy, angles, segs)
+    else:
+        ranges = _cast(ox, oy, angles, segs[:NEAREST_FIRST])
+        rest, rest_m = segs[NEAREST_FIRST:], near_m[NEAREST_FIRST:]
+        beyond = np.flatnonzero(ranges >= rest_m[0] - _DISTANCE_SLACK_M)
+        if beyond.size:
+            reach = min(float(ranges[beyond].max()), max_range_m) + _DISTANCE_SLACK_M
+            rest = rest[rest_m <= reach]
+            ranges[beyond] = np.minimum(ranges[beyond], _cast(ox, oy, angles[beyond], rest))
+    ranges[ranges > max_range_m] = np.inf
+    return ranges
 
+
+def _cast(ox: float, oy: float, angles: FloatArray, segs: FloatArray) -> FloatArray:
+    """Nearest hit per beam (inf without one) over ``segs`` (K, 4), every pair tried."""
+    ranges = np.full(angles.shape, np.inf)
+    if segs.shape[0] == 0 or angles.size == 0:
+        return ranges
     # Segments as columns (K, 1), relative to the origin; beams as rows (B,).
     wx = _column(segs[:, 0] - ox)
     wy = _column(segs[:, 1] - oy)
@@ -65,7 +100,6 @@ def cast_rays(
     for first in range(0, angles.size, beams_per_block):
         block = slice(first, first + beams_per_block)
         ranges[block] = _nearest_hits(wx, wy, ex, ey, w_cross_e, dx[block], dy[block])
-    ranges[ranges > max_range_m] = np.inf
     return ranges
 
 

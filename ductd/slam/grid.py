@@ -230,12 +230,11 @@ class OccupancyGrid:
         if ends.shape[0] == 0 or not np.isfinite(origin).all():
             return
         res = self.resolution_m
-        samples = ray_samples(origin, ends, self.config.ray_step_cells, res, res * 0.5)
         lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
         hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
         nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
         win = self.window(int(lo[0]), int(lo[1]), nx, ny)
-        free = _mark(samples, lo, nx, ny, res)
+        free = _ray_mask(origin, ends, self.config.ray_step_cells, res, res * 0.5, lo, nx, ny)
         occupied = _mark(ends[hits], lo, nx, ny, res)
         free &= ~occupied
         values = win.values
@@ -295,6 +294,43 @@ def _mark(points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: 
     if points.shape[0]:
         cells = np.floor(points / res).astype(np.int64) - lo
         mask[cells[:, 1] * nx + cells[:, 0]] = True
+    return mask.reshape(ny, nx)
+
+
+def _ray_mask(
+    origin: FloatArray,
+    ends: FloatArray,
+    step_cells: float,
+    res: float,
+    stop_short_m: float,
+    lo: npt.NDArray[np.int64],
+    nx: int,
+    ny: int,
+) -> BoolArray:
+    """``_mark(ray_samples(...), lo, nx, ny, res)`` without the (n, 2) sample array: the
+    same samples, the same cells (the same floating-point operations, x and y apart),
+    in half the time."""
+    delta = ends - origin
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = delta / length[:, None]
+        step = (step_cells * res) / np.maximum(np.abs(unit[:, 0]), np.abs(unit[:, 1]))
+        counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
+    counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
+    mask = np.zeros(ny * nx, dtype=bool)
+    total = int(counts.sum())
+    if total == 0:
+        return mask.reshape(ny, nx)
+    first = np.cumsum(counts) - counts
+    k = np.arange(total) - np.repeat(first, counts)
+    dist = (k + 0.5) * np.repeat(step, counts)
+    cells = []
+    for axis in (0, 1):
+        coord = np.repeat(unit[:, axis], counts) * dist
+        coord += origin[axis]
+        coord /= res
+        cells.append(np.floor(coord).astype(np.int64) - lo[axis])
+    mask[cells[1] * nx + cells[0]] = True
     return mask.reshape(ny, nx)
 
 

@@ -114,7 +114,7 @@ class DistanceField:
         # cells some beam has seen (and their neighbours): a point beyond the end of a
         # mapped wall lands in never-seen space, where the field's gradient would point
         # along the wall and invent a constraint along a featureless duct
-        self.known: npt.NDArray[np.bool_] = ndimage.binary_dilation(window.values != 0.0)
+        self.known: npt.NDArray[np.bool_] = dilate_cross(window.values != 0.0)
         self._known_flat = self.known.ravel()
         ny, nx = self.distance_m.shape
         self._flat = self.distance_m.ravel()
@@ -180,6 +180,17 @@ class DistanceField:
         out = self._flat[np.where(inside, iy * self._nx + ix, 0)].astype(np.float64)
         out[~inside] = self.max_distance_m
         return out
+
+
+def dilate_cross(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """``ndimage.binary_dilation(mask)`` (its default cross of 4 neighbours, nothing
+    beyond the border) by four shifted ORs: the same cells, a tenth of the time."""
+    out = mask.copy()
+    out[1:, :] |= mask[:-1, :]
+    out[:-1, :] |= mask[1:, :]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
 
 
 def thin_points(points_xy: FloatArray, max_points: int) -> FloatArray:

@@ -335,6 +335,36 @@ class Slam:
             pose, cov, matched, score, is_keyframe, loop_closed, 0.0 if shift is None else shift
         )
 
+    def add_unmatched(
+        self,
+        pose: FloatArray,
+        ranges_m: FloatArray,
+        angles_rad: FloatArray,
+        laser_pose: npt.ArrayLike = (0.0, 0.0, 0.0),
+    ) -> None:
+        """A scan not matched (a caller's motion gate skipped it), into the local grid at
+        ``pose`` (the prior's prediction): the walls the next matches see are built from
+        as many scans as without the gate, and the matching field is refreshed after as
+        many scans (``field_refresh_scans``, matched or not): it never lags what the robot
+        has seen. Not a keyframe, not in the trajectory."""
+        cfg = self.config
+        laser = np.asarray(laser_pose, dtype=np.float64)
+        points = scan_points(ranges_m, angles_rad, laser, cfg.min_range_m, cfg.max_range_m)
+        if points.shape[0]:
+            self._insert(self.local, np.asarray(pose, dtype=np.float64), points, laser)
+        self._scans_since_field += 1
+
+    @property
+    def loop_work_pending(self) -> bool:
+        """Whether loop-closure work is queued for the next scans (a candidate to verify,
+        an optimisation, a local grid's rebuild): a caller that skips scans should not."""
+        return bool(
+            self._pending is not None
+            or self._loop_queue
+            or self._loop_submap is not None
+            or self._loop_edges_added
+        )
+
     def _local_field(self, around: FloatArray) -> DistanceField:
         cfg = self.config
         moved = float(np.hypot(*(around[:2] - self._field_centre)))

@@ -9,14 +9,13 @@ the current half sweep.
 
 from __future__ import annotations
 
-import asyncio
 from typing import Literal
 
 from drivers.base import Clock
 from drivers.servo import ArmServo
 from drivers.spec import ArmSpec
 
-from ..clock import sleep_until_or_set
+from ..clock import Wakeup, sleep_until_or_set
 
 ArmMode = Literal["sweep", "retract"]
 
@@ -26,7 +25,7 @@ class ArmControl:
 
     def __init__(self) -> None:
         self._mode: ArmMode = "sweep"
-        self.changed = asyncio.Event()
+        self.changed = Wakeup()
 
     @property
     def mode(self) -> ArmMode:

@@ -14,6 +14,17 @@ final map, trajectory and ``poses.txt`` when the task ends (the daemon stopping 
 it). The time each scan takes is counted: ``slam_scan_max_us``, ``slam_scan_p95_us``
 (over the last ``TIMING_WINDOW`` scans) and ``slam_scans_over_25ms``.
 
+**The motion gate** (gmapping's linear/angular/temporal update thresholds; off unless
+``MappingSettings`` sets them): a scan is matched (``Slam.process``) only once the odom
+pose has moved ``min_travel_m`` or turned ``min_turn_rad`` since the last matched one, or
+``max_interval_s`` after it, and never skipped while loop-closure work is queued. A
+skipped scan (``slam_scans_skipped``) still goes into the live map at the fused pose, so
+the navigator sees what it sees at the full scan rate; matching it would hardly move the
+pose. It also goes into the SLAM's local grid and counts towards its field refresh
+(``Slam.add_unmatched``). With 2 mm, 4 mrad
+and 0.5 s, standing still the robot matches two scans a second instead of ten; on a
+mission it stands still a fifth to a half of the time.
+
 **Resuming after a restart.** With the snapshots the writer also saves the SLAM state
 (``slam-state.npz`` and its keyframe chunks, ``ductd/slam/statefile.py``) and, every
 ``pose_period_s`` (half a second), the fused pose (``slam-pose.json``), so a daemon
@@ -81,6 +92,19 @@ class MappingSettings:
     snapshot_period_s: float = 10.0  # map files and the SLAM state in map_dir, daemon s
     pose_period_s: float = 0.5  # slam-pose.json in map_dir, in daemon seconds
     png_scale: int = 2
+    # the motion gate (gmapping's linearUpdate / angularUpdate / temporalUpdate): a scan
+    # is processed once the odom pose moved this far or turned this much since the last
+    # processed one, or this long after it. Off by default (0, 0, 0: every scan): 2-3 cm
+    # halve the matching while driving but mapped the loop world's walls less well, and
+    # even a standing-still gate (2 mm, 4 mrad, 0.5 s) moved the loop world's map and
+    # the mission tests' results past their limits in some runs
+    min_travel_m: float = 0.0
+    min_turn_rad: float = 0.0
+    max_interval_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if min(self.min_travel_m, self.min_turn_rad, self.max_interval_s) < 0.0:
+            raise ValueError("the motion gate's thresholds must not be negative")
 
 
 def scan_angles(scan: LaserScan) -> FloatArray:
@@ -227,6 +251,8 @@ class MappingTask:
         self.settings = settings or MappingSettings()
         self.latest: topics.OccupancyMap | None = None  # read by the queryable's thread
         self._last_publish_s: float | None = None
+        self._gate_pose: FloatArray | None = None  # odom pose of the last processed scan
+        self._gate_stamp_s = -math.inf
         self._snapshots = (
             SnapshotWriter(
                 map_dir, self.settings.snapshot_period_s, png_scale=self.settings.png_scale
@@ -357,6 +383,16 @@ class MappingTask:
             # allocate a grid the size of the error
             self.state.counters["slam_wild_pose"] += 1
             return False
+        odom = np.asarray(self.estimator.ekf.odom_pose, dtype=np.float64)
+        if self._gated(scan.stamp_s, odom):
+            # not matched, but into the local grid and the live map all the same (at the
+            # fused pose): the navigator sees free space as soon as at the full scan rate
+            self.state.counters["slam_scans_skipped"] += 1
+            angles = scan_angles(scan)
+            self.slam.add_unmatched(predicted, ranges, angles, self.laser_pose)
+            self.keeper.add_scan(predicted, ranges, angles, self.laser_pose)
+            self._after_scan(scan.stamp_s)
+            return False
         try:
             outcome = self.slam.process(scan.stamp_s, ranges, scan_angles(scan), self.laser_pose)
         # a bad scan (or a wild pose from faulty encoders) must not stop the daemon
@@ -372,14 +408,36 @@ class MappingTask:
         self.keeper.update(outcome)
         if not outcome.keyframe:
             self.keeper.add_scan(outcome.pose, ranges, scan_angles(scan), self.laser_pose)
+        self._gate_pose, self._gate_stamp_s = odom, scan.stamp_s
         if self.keeper.rebuilding and not rebuilding and self.events is not None:
             self.events.emit(
                 "info", "mapping", f"loop closed: map moved {outcome.map_shift_m:.2f} m, rebuilding"
             )
-        self._publish_due(scan.stamp_s)
-        self._maybe_snapshot(scan.stamp_s)
-        self._maybe_save_pose(scan.stamp_s)
+        self._after_scan(scan.stamp_s)
         return True
+
+    def _gated(self, stamp_s: float, odom: FloatArray) -> bool:
+        """Whether the motion gate skips the scan at ``stamp_s`` (see ``MappingSettings``):
+        the robot moved less than the thresholds since the last processed scan, and that
+        was less than ``max_interval_s`` ago, and no loop-closure work is waiting.
+        Matching it would hardly move the fused pose, and the map holds that view. The
+        motion is the ``odom`` pose's (wheels and gyro): smooth, where the fused pose
+        jitters by the matches' few millimetres even standing still."""
+        last, cfg = self._gate_pose, self.settings
+        if last is None or stamp_s - self._gate_stamp_s >= cfg.max_interval_s:
+            return False
+        if self.slam.loop_work_pending or self.keeper.rebuilding:
+            return False  # that work is done a step per processed scan
+        moved_m = math.hypot(odom[0] - last[0], odom[1] - last[1])
+        turned_rad = abs(math.remainder(float(odom[2] - last[2]), math.tau))
+        return moved_m < cfg.min_travel_m and turned_rad < cfg.min_turn_rad
+
+    def _after_scan(self, stamp_s: float) -> None:
+        """What is due on the daemon's clock with each scan: the map topic, a snapshot,
+        the pose file."""
+        self._publish_due(stamp_s)
+        self._maybe_snapshot(stamp_s)
+        self._maybe_save_pose(stamp_s)
 
     def _publish_due(self, stamp_s: float) -> None:
         last = self._last_publish_s

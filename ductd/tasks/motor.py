@@ -19,7 +19,6 @@ releases are too (``interlock_stops[_<sensor>]``, ``interlock_releases[_<sensor>
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import Any
 
@@ -32,7 +31,7 @@ from drivers.servo import ServoState
 
 from ..bus.messages import MotorState, VelocityCommand
 from ..bus.session import PolledSubscription, Publisher, Subscription
-from ..clock import sleep_until_or_set
+from ..clock import Wakeup, sleep_until_or_set
 from ..config import LimitsConfig
 from ..interlock import Interlock, Transition
 from ..motion import ZERO, BodyVelocity, clamp_velocity, ramp_velocity, wheel_speeds
@@ -80,7 +79,7 @@ class MotorTask:
         self._target = ZERO
         self._last_command_s = -math.inf
         self._held_kind = ""  # the kind of reason the motors were last held at zero
-        self._wake = asyncio.Event()
+        self._wake = Wakeup()
 
     # ------------------------------------------------------------------ sample hooks
 

@@ -43,8 +43,9 @@ log = logging.getLogger(__name__)
 #: Samples queued for the recorder before the oldest are dropped (and counted): at the
 #: daemon's ~300 messages per second, several seconds of a stalled loop.
 INBOX_DEPTH = 16_384
-#: How often queued messages are written, in seconds of the daemon's clock.
-DRAIN_PERIOD_S = 0.02
+#: How often queued messages are written, in seconds of the daemon's clock: ~30 messages
+#: a batch; a shorter period costs a wake-up per batch and writes as much.
+DRAIN_PERIOD_S = 0.1
 
 
 class RecorderTask:
