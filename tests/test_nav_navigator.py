@@ -224,3 +224,27 @@ def test_config_refuses_unknown_keys_and_bad_values() -> None:
     robot = NavConfig.for_robot(RobotConfig())
     assert robot.inscribed_radius_m == pytest.approx(0.08)
     assert robot.circumscribed_radius_m == pytest.approx(math.hypot(0.11, 0.08))
+
+
+def test_a_head_on_contact_spans_the_duct_but_never_floor_already_driven() -> None:
+    """Driving on into something the laser does not see: marked wall to wall. Coming back
+    down the same duct, a contact ahead lies on floor the body has been over, where
+    nothing impassable can be: only the disc at the tip is marked."""
+    nav = navigator_in_corridor(width_m=0.6)
+    assert nav.set_goal(2.0, 0.0).accepted
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 12.0)
+    assert pose[0] > 0.9
+    assert outputs[-1].v_m_s > 0.02 and abs(outputs[-1].w_rad_s) < 0.1
+    ahead = nav.report_arm(12.0, (pose[0] + 0.21, pose[1]), floor_range_m=0.03, bumper_pressed=True)
+    assert len(ahead) > 3 and max(h.y for h in ahead) - min(h.y for h in ahead) > 0.3
+    nav.hazards.reset()
+    assert nav.set_goal(0.0, 0.0).accepted
+    t, v, w = 12.0, 0.0, 0.0
+    while pose[0] > 0.6 and t < 50.0:  # back towards the start
+        out = nav.step(t, pose, (v, w), scan_of(0.6))
+        v, w = out.v_m_s, out.w_rad_s
+        x, y, yaw = rollout(pose, v, w, [DT])[0]
+        pose, t = (float(x), float(y), float(yaw)), t + DT
+    assert out.status == "following" and out.v_m_s > 0.0 and abs(pose[2]) > 2.5
+    back = nav.report_arm(t, (pose[0] - 0.21, pose[1]), floor_range_m=0.03, bumper_pressed=True)
+    assert len(back) == 1 and back[0].kind == "contact"

@@ -148,6 +148,7 @@ class Navigator:
         self.planner = GridPlanner(cfg)
         self.follower = PathFollower(cfg)
         self.driven = DrivenFloor(cfg.resolution_m)
+        self.footprint_floor = DrivenFloor(cfg.resolution_m)  # the body's cells only
         self.progress = ProgressChecker(cfg.progress_distance_m, cfg.progress_timeout_s)
         self.recovery = RecoverySequence(cfg)
         self.status = "idle"
@@ -295,11 +296,16 @@ class Navigator:
         The floor and ceiling sensors name what they found; a bumper contact is only
         known to be something ahead when the robot was driving straight on into it (in a
         turn or a manoeuvre at a tight corner the arm also touches walls the laser points
-        do not quite explain): otherwise it stays a disc at the tip."""
+        do not quite explain): otherwise it stays a disc at the tip. So does anything on
+        a line across the duct that the robot's body has crossed before."""
         v, w = self.follower.last_command
         head_on = v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S
         span = self.config.contact_spans_duct and (kind != "contact" or head_on)
         spots = self._across_duct(tip_xy) if span else [tip_xy]
+        if len(spots) > 1 and self.footprint_floor.contains(np.array(spots)).any():
+            # the robot's body has crossed that line before (coming back through a duct
+            # it drove): whatever is there does not span the duct
+            spots = [tip_xy]
         return [self.mark_hazard(now_s, kind, xy) for xy in spots]
 
     def _across_duct(self, tip_xy: tuple[float, float]) -> list[tuple[float, float]]:
@@ -443,6 +449,9 @@ class Navigator:
             return self._output(0.0, 0.0, "pose is not finite: stopped", replanned=False)
         self._pose = pose
         self.driven.add_footprint(
+            pose, cfg.footprint_front_m, cfg.footprint_rear_m, cfg.footprint_half_width_m
+        )
+        self.footprint_floor.add_footprint(
             pose, cfg.footprint_front_m, cfg.footprint_rear_m, cfg.footprint_half_width_m
         )
         if local_points_xy is not None:
