@@ -590,6 +590,20 @@ class MapEdgeExplorer:
 
     # -- pieces of the decision ----------------------------------------------------------
 
+    def _turn_limits(
+        self, tw: TrinaryWindow, pose: tuple[float, float, float]
+    ) -> tuple[float, float]:
+        """``turn_limits`` for this robot's footprint and turn margin."""
+        cfg = self.config
+        return turn_limits(
+            tw,
+            pose,
+            front_m=cfg.robot_front_m,
+            rear_m=cfg.robot_rear_m,
+            half_width_m=cfg.robot_width_m / 2.0,
+            margin_m=cfg.turn_margin_m,
+        )
+
     def _look_behind_turns(
         self, tw: TrinaryWindow, pose: tuple[float, float, float]
     ) -> list[tuple[str, float]]:
@@ -604,14 +618,7 @@ class MapEdgeExplorer:
         """
         cfg = self.config
         self._start_xy = (pose[0], pose[1])
-        left, right = turn_limits(
-            tw,
-            pose,
-            front_m=cfg.robot_front_m,
-            rear_m=cfg.robot_rear_m,
-            half_width_m=cfg.robot_width_m / 2.0,
-            margin_m=cfg.turn_margin_m,
-        )
+        left, right = self._turn_limits(tw, pose)
         if not cfg.partial_look_turns or left >= math.pi - 1e-6 or right >= math.pi - 1e-6:
             sign = 1.0 if left >= right else -1.0
             return [("look behind", math.remainder(pose[2] + sign * math.pi, 2 * math.pi))]
@@ -879,15 +886,7 @@ class MapEdgeExplorer:
         """
         if not self._continued:
             return None
-        cfg = self.config
-        left, right = turn_limits(
-            tw,
-            pose,
-            front_m=cfg.robot_front_m,
-            rear_m=cfg.robot_rear_m,
-            half_width_m=cfg.robot_width_m / 2.0,
-            margin_m=cfg.turn_margin_m,
-        )
+        left, right = self._turn_limits(tw, pose)
         if max(left, right) >= math.pi - 1e-6:
             return None
         x, y, yaw = pose
