@@ -297,6 +297,24 @@ def _mark(points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: 
     return mask.reshape(ny, nx)
 
 
+def _beam_samples(
+    origin: FloatArray, ends: FloatArray, step_cells: float, res: float, stop_short_m: float
+) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray]:
+    """The beams' unit vectors (n, 2), their sample counts (n,) and every sample's
+    distance from ``origin`` (beam after beam): see ``ray_samples``."""
+    delta = ends - origin
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = delta / length[:, None]
+        step = (step_cells * res) / np.maximum(np.abs(unit[:, 0]), np.abs(unit[:, 1]))
+        counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
+    counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
+    first = np.cumsum(counts) - counts
+    k = np.arange(int(counts.sum())) - np.repeat(first, counts)
+    dist = (k + 0.5) * np.repeat(step, counts)
+    return unit, counts, dist
+
+
 def _ray_mask(
     origin: FloatArray,
     ends: FloatArray,
@@ -310,20 +328,10 @@ def _ray_mask(
     """``_mark(ray_samples(...), lo, nx, ny, res)`` without the (n, 2) sample array: the
     same samples, the same cells (the same floating-point operations, x and y apart),
     in half the time."""
-    delta = ends - origin
-    length = np.hypot(delta[:, 0], delta[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = delta / length[:, None]
-        step = (step_cells * res) / np.maximum(np.abs(unit[:, 0]), np.abs(unit[:, 1]))
-        counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
-    counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
+    unit, counts, dist = _beam_samples(origin, ends, step_cells, res, stop_short_m)
     mask = np.zeros(ny * nx, dtype=bool)
-    total = int(counts.sum())
-    if total == 0:
+    if dist.size == 0:
         return mask.reshape(ny, nx)
-    first = np.cumsum(counts) - counts
-    k = np.arange(total) - np.repeat(first, counts)
-    dist = (k + 0.5) * np.repeat(step, counts)
     cells = []
     for axis in (0, 1):
         coord = np.repeat(unit[:, axis], counts) * dist
@@ -344,18 +352,8 @@ def ray_samples(
     All beams at once: sample ``k`` of beam ``b`` sits at ``origin + (k + 0.5) step_b u_b``
     with ``step_b = step_cells * res / max(|u_b.x|, |u_b.y|)``.
     """
-    delta = ends - origin
-    length = np.hypot(delta[:, 0], delta[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = delta / length[:, None]
-        step = (step_cells * res) / np.maximum(np.abs(unit[:, 0]), np.abs(unit[:, 1]))
-        counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
-    counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
-    total = int(counts.sum())
-    if total == 0:
+    unit, counts, dist = _beam_samples(origin, ends, step_cells, res, stop_short_m)
+    if dist.size == 0:
         return np.empty((0, 2))
     beam = np.repeat(np.arange(counts.size), counts)
-    first = np.cumsum(counts) - counts
-    k = np.arange(total) - np.repeat(first, counts)
-    dist = (k + 0.5) * step[beam]
     return origin + unit[beam] * dist[:, None]
