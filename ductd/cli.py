@@ -168,7 +168,13 @@ def build_parser() -> argparse.ArgumentParser:
     slam_commands.add_bench_parser(bsub)
     bexp = bsub.add_parser("explore", help="both explorers over a set of worlds, compared")
     _add_config_args(bexp)
-    bexp.add_argument("worlds", type=Path, nargs="*", help="default: bundled + generated")
+    bexp.add_argument(
+        "worlds",
+        type=Path,
+        nargs="*",
+        help="world files or generated networks by name (gen-tree-40, gen-tree-60, gen-loop-50, "
+        "gen-hazards-60, gen-300); default: bundled + generated",
+    )
     bexp.add_argument("--explorer", choices=EXPLORERS, help="only this explorer")
     bexp.add_argument("--big", action="store_true", help="add the 300 m generated network")
     bexp.add_argument("--timeout", type=float, default=4 * 3600.0, help="per mission, sim s")

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import tempfile
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,10 +116,21 @@ def table_row(figures: MissionFigures) -> str:
     )
 
 
+def _named_world(path: Path) -> BenchWorld:
+    """A world file, or one of the generated networks by name (``gen-tree-40``, ...)."""
+    if not path.exists():
+        generated = {bench.world.name: bench for bench in generated_worlds(big=True)}
+        if str(path) in generated:
+            return generated[str(path)]
+    return BenchWorld(load_world(path), False)
+
+
 def bench_explore(args: argparse.Namespace) -> int:
-    paths: Sequence[Path] = args.worlds or sorted((CONFIG_DIR / "worlds").glob("*.toml"))
-    worlds = [BenchWorld(load_world(p), False) for p in paths]
-    if not args.worlds:
+    if args.worlds:
+        worlds = [_named_world(p) for p in args.worlds]
+    else:
+        bundled = sorted((CONFIG_DIR / "worlds").glob("*.toml"))
+        worlds = [BenchWorld(load_world(p), False) for p in bundled]
         worlds += generated_worlds(big=args.big)
     explorers = [args.explorer] if args.explorer else list(EXPLORERS)
     out_root = args.out or Path(tempfile.mkdtemp(prefix="ductd-bench-explore-"))

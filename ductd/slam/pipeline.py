@@ -19,11 +19,17 @@ For each scan:
    (zero along a direction the scan leaves free) minus every translation along which
    the search's response spreads wider than ``loop_max_search_sd_m`` (the ridge of a
    featureless duct): a closure along a duct constrains only across it and the heading,
-   so a wrong position along it cannot fold the map. Accepted closures trigger an
-   optimisation (of a copy of the graph), pruning of closures the optimised graph
-   disagrees with, and, when the keyframes near the robot moved, a rebuild of the
-   local grid from the corrected keyframes; then the correction is applied (keyframes
-   added meanwhile follow the newest optimised one rigidly) and the prior reset.
+   so a wrong position along it cannot fold the map. With ``loop_drift_m`` /
+   ``loop_drift_rad`` set, a closure may correct the pose only by as much as odometry and
+   scan matching can have drifted over the travel since the candidate (``loop_bounds``):
+   the search looks no farther, and a larger constrained correction is refused. In a
+   network of look-alike ducts a metre apart, a short loop's candidate may lie in the
+   next duct, where the best match is a copy of the robot's own duct moved across.
+   Accepted closures trigger an optimisation (of a copy of the graph), pruning of
+   closures the optimised graph disagrees with, and, when the keyframes near the robot
+   moved, a rebuild of the local grid from the corrected keyframes; then the correction
+   is applied (keyframes added meanwhile follow the newest optimised one rigidly) and
+   the prior reset.
 
 The loop-closure work is done in steps, ``loop_steps_per_scan`` per scan (one in the
 daemon: a scan never waits for more than one of them; all at once in offline replays):
@@ -44,7 +50,7 @@ from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -186,6 +192,10 @@ class SlamConfig:
     # 2: a closure may leave one translation free (along a featureless duct: it then
     # constrains across it and the heading); 3: only closures constrained every way
     loop_min_rank: int = 2
+    # the drift a closure may correct, a + b * (travel since the candidate, m): None = the
+    # whole loop_search window, whatever the travel
+    loop_drift_m: tuple[float, float] | None = None
+    loop_drift_rad: tuple[float, float] | None = None
     loop_prune_chi2: float = 30.0
     loop_information_scale: float = 1.0
     # bounded work per scan: the loop-closure steps (verify one candidate, optimise, part
@@ -596,9 +606,20 @@ class Slam:
             kf = self.keyframes[k]
             self._insert(submap, self.graph.pose(k), kf.points_xy.astype(np.float64), kf.laser_pose)
         guess = self.graph.pose(current)
-        half = cfg.max_range_m + cfg.loop_search.half_xy_m + cfg.field_margin_m
+        reach_m = self._loop_window(candidate, current).half_xy_m
+        half = cfg.max_range_m + reach_m + cfg.field_margin_m
         local_field = DistanceField.from_window(submap.window_around(guess[:2], half), cfg.matcher)
         return local_field if local_field.wall_count else None
+
+    def _loop_window(self, candidate: int, current: int) -> SearchWindow:
+        """The loop search window for ``candidate -> current``: ``loop_search`` narrowed
+        to the drift bounds over the travel between them (``loop_bounds``)."""
+        cfg = self.config
+        travel_m = self.keyframes[current].travel_m - self.keyframes[candidate].travel_m
+        half_xy_m, half_theta_rad = loop_bounds(
+            travel_m, cfg.loop_drift_m, cfg.loop_drift_rad, cfg.loop_search
+        )
+        return replace(cfg.loop_search, half_xy_m=half_xy_m, half_theta_rad=half_theta_rad)
 
     def _verify_loop(
         self, candidate: int, current: int, local_field: DistanceField
@@ -608,7 +629,8 @@ class Slam:
         cfg = self.config
         guess = self.graph.pose(current)
         points = self.keyframes[current].points_xy.astype(np.float64)
-        found = correlative_search(local_field, points, guess, cfg.loop_search)
+        window = self._loop_window(candidate, current)
+        found = correlative_search(local_field, points, guess, window)
         refined = match_scan(local_field, points, found.pose, np.diag([1.0, 1.0, 0.3]), cfg.matcher)
         if (
             refined.score < cfg.loop_min_score
@@ -618,6 +640,9 @@ class Slam:
         info = loop_information(refined.information, found.covariance, cfg.loop_max_search_sd_m)
         if not well_constrained(info, cfg.loop_max_sd_m, cfg.loop_max_sd_rad, cfg.loop_min_rank):
             return None
+        shift_m, turn_rad = constrained_correction(guess, refined.pose, info)
+        if shift_m > window.half_xy_m or abs(turn_rad) > window.half_theta_rad:
+            return None  # more than the drift since the candidate: another place alike
         z = between(self.graph.pose(candidate), refined.pose)
         # the edge's error is expressed in the frame of the measured pose
         info = rotate_covariance(info, -float(refined.pose[2])) * cfg.loop_information_scale
@@ -734,6 +759,37 @@ def loop_information(
         projector = np.eye(3) - np.outer(direction, direction)
         info = projector @ info @ projector
     return np.asarray(0.5 * (info + info.T), dtype=np.float64)
+
+
+def loop_bounds(
+    travel_m: float,
+    drift_m: tuple[float, float] | None,
+    drift_rad: tuple[float, float] | None,
+    search: SearchWindow,
+) -> tuple[float, float]:
+    """The largest translation (m) and turn (rad) a loop closure may correct after
+    ``travel_m`` of travel: ``a + b * travel`` for each ``(a, b)`` drift bound, capped by
+    the search window (a bound of ``None``: the window's)."""
+    travel_m = max(travel_m, 0.0)
+    half_xy = search.half_xy_m if drift_m is None else drift_m[0] + drift_m[1] * travel_m
+    half_theta = (
+        search.half_theta_rad if drift_rad is None else drift_rad[0] + drift_rad[1] * travel_m
+    )
+    return min(half_xy, search.half_xy_m), min(half_theta, search.half_theta_rad)
+
+
+def constrained_correction(
+    guess: FloatArray, measured: FloatArray, information: FloatArray
+) -> tuple[float, float]:
+    """How far a loop closure moves the pose ``guess`` to ``measured`` (both map frame)
+    along the translations ``information`` (3, 3, map frame) constrains (m), and its turn
+    (rad). Along a featureless duct the closure leaves the position free, so a slide along
+    it is no correction at all."""
+    shift = np.asarray(measured[:2], dtype=np.float64) - guess[:2]
+    eigval, eigvec = np.linalg.eigh(0.5 * (information[:2, :2] + information[:2, :2].T))
+    keep = eigval > 1e-9 * max(float(eigval.max()), 1e-300)
+    shift_m = float(np.linalg.norm(eigvec[:, keep].T @ shift)) if keep.any() else 0.0
+    return shift_m, float(wrap_angle(float(measured[2]) - float(guess[2])))
 
 
 def well_constrained(

@@ -69,6 +69,12 @@ def default_config(log_format: str, resolution_m: float = 0.05) -> SlamConfig:
         field_margin_m=0.5,
         loop_radius_m=2.0,
         loop_min_travel_m=6.0,
+        # what the daemon drifts in simulated ducts between closures (measured on
+        # recorded missions, loop closure off: up to 0.2 m and 5 deg over 10 m of new
+        # duct); a short loop's candidate in the next duct of a grid a metre apart
+        # needs a larger correction and is refused
+        loop_drift_m=(0.10, 0.03),
+        loop_drift_rad=(math.radians(3.0), math.radians(0.15)),
     )
 
 
