@@ -174,6 +174,27 @@ def test_pasting_windows_gives_the_same_costmap_as_one_build() -> None:
     np.testing.assert_array_equal(merged.cost_at(pts), whole.cost_at(pts))
 
 
+def test_floor_the_body_stood_on_is_free_in_every_later_paste() -> None:
+    """The start pose with unknown floor behind it (the laser sees only ahead and aside):
+    its cost is that of unknown space until the body's floor is marked, and stays low
+    through later pastes and a full replace; an occupied cell under the marks stays."""
+    grid = corridor(0.40)
+    grid[:, : round(0.9 / RES)] = -1  # x < 0.4 never seen
+    grid[17, 15] = 100  # a wall cell (x 0.25..0.30, y -0.15..-0.10) the marks must not clear
+    layer = GlobalCostmap(CONFIG, HazardLayer())
+    layer.paste(MapPatch(IX0, IY0, RES, grid))
+    start = [[0.35, 0.0]]
+    assert current(layer).cost_at(start)[0] == COST_UNKNOWN
+    xs, ys = np.meshgrid(np.arange(0.22, 0.52, 0.02), np.arange(-0.14, 0.15, 0.02))
+    layer.mark_floor(np.column_stack([xs.ravel(), ys.ravel()]))
+    assert current(layer).cost_at(start)[0] < COST_INSCRIBED
+    assert current(layer).cost_at([[0.27, -0.12]])[0] == COST_LETHAL  # the wall cell
+    for update in (layer.paste, layer.replace):
+        update(MapPatch(IX0, IY0, RES, grid))
+        assert current(layer).cost_at(start)[0] < COST_INSCRIBED
+        assert current(layer).cost_at([[0.1, 0.0]])[0] == COST_UNKNOWN  # never stood on
+
+
 def test_a_patch_of_another_resolution_is_refused() -> None:
     with pytest.raises(ValueError, match="resolution"):
         GlobalCostmap(CONFIG, HazardLayer()).paste(MapPatch(0, 0, 0.1, np.zeros((4, 4), np.int8)))

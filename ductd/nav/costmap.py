@@ -507,12 +507,18 @@ class GlobalCostmap:
     ``costmap()`` re-inflates the dirty box (padded by the inflation radius) and returns an
     immutable snapshot, the same object while nothing changed. So a task can paste the
     window around the robot every few seconds and pay for that window only.
+
+    ``mark_floor(xy)`` records floor the robot's body has stood on: such a cell the map
+    holds as unknown (the laser never sees the floor under and behind the robot, at the
+    start pose above all) is free, in this paste and every later one. It never clears a
+    cell the map holds as occupied.
     """
 
     def __init__(self, config: NavConfig, hazards: HazardLayer) -> None:
         self.config = config
         self.hazards = hazards
         self._trinary = np.zeros((0, 0), dtype=np.int8)
+        self._floor = np.zeros((0, 0), dtype=np.bool_)  # stood on (mark_floor)
         self._cost = np.zeros((0, 0), dtype=np.uint8)
         self._clearance = np.zeros((0, 0), dtype=np.float32)
         self._wall = np.zeros((0, 0), dtype=np.float32)
@@ -542,17 +548,51 @@ class GlobalCostmap:
         box = _Box(patch.ix0, patch.iy0, patch.ix0 + nx, patch.iy0 + ny)
         self._grow_to(box)
         r0, c0 = box.iy0 - self._iy0, box.ix0 - self._ix0
-        self._trinary[r0 : r0 + ny, c0 : c0 + nx] = values
+        window = (slice(r0, r0 + ny), slice(c0, c0 + nx))
+        self._trinary[window] = np.where(
+            self._floor[window] & (values == GRID_UNKNOWN), GRID_FREE, values
+        )
         self._mark_dirty(box)
 
+    def mark_floor(self, xy: npt.ArrayLike) -> None:
+        """Points (n, 2, map frame) of floor the robot's body has stood on (see the class).
+        Points outside the map so far are left out."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        q = np.floor(pts[np.isfinite(pts).all(axis=1)] / self.config.resolution_m).astype(np.int64)
+        self._mark_floor_cells(q[:, 0], q[:, 1])
+
+    def _mark_floor_cells(self, ix: IntArray, iy: IntArray) -> None:
+        ny, nx = self._trinary.shape
+        ix, iy = ix - self._ix0, iy - self._iy0
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        ix, iy = ix[inside], iy[inside]
+        self._floor[iy, ix] = True
+        unseen = self._trinary[iy, ix] == GRID_UNKNOWN
+        if unseen.any():
+            ux, uy = ix[unseen], iy[unseen]
+            self._trinary[uy, ux] = GRID_FREE
+            self._mark_dirty(
+                _Box(
+                    int(ux.min()) + self._ix0,
+                    int(uy.min()) + self._iy0,
+                    int(ux.max()) + self._ix0 + 1,
+                    int(uy.max()) + self._iy0 + 1,
+                )
+            )
+
     def replace(self, patch: MapPatch) -> None:
-        """Forget the static layer and take this window as the whole map."""
+        """Forget the static layer and take this window as the whole map; the floor
+        stood on (``mark_floor``) stays."""
+        floor_iy, floor_ix = np.nonzero(self._floor)
+        floor_ix, floor_iy = floor_ix + self._ix0, floor_iy + self._iy0
         self._trinary = np.zeros((0, 0), dtype=np.int8)
+        self._floor = np.zeros((0, 0), dtype=np.bool_)
         self._cost = np.zeros((0, 0), dtype=np.uint8)
         self._clearance = np.zeros((0, 0), dtype=np.float32)
         self._wall = np.zeros((0, 0), dtype=np.float32)
         self._dirty = None
         self.paste(patch)
+        self._mark_floor_cells(floor_ix, floor_iy)
 
     def _grow_to(self, box: _Box) -> None:
         ny, nx = self._trinary.shape
@@ -577,6 +617,7 @@ class GlobalCostmap:
         )
         shape = (new.iy1 - new.iy0, new.ix1 - new.ix0)
         trinary = np.full(shape, GRID_UNKNOWN, dtype=np.int8)
+        floor = np.zeros(shape, dtype=np.bool_)
         cost = np.full(shape, COST_UNKNOWN, dtype=np.uint8)
         clearance = np.zeros(shape, np.float32)  # unknown: nothing is known to be clear
         wall = np.full(shape, self.config.inflation_radius_m + self.config.resolution_m, np.float32)
@@ -586,10 +627,12 @@ class GlobalCostmap:
                 slice(self._ix0 - new.ix0, self._ix0 - new.ix0 + nx),
             )
             trinary[old] = self._trinary
+            floor[old] = self._floor
             cost[old] = self._cost
             clearance[old] = self._clearance
             wall[old] = self._wall
-        self._trinary, self._cost, self._clearance, self._wall = trinary, cost, clearance, wall
+        self._trinary, self._floor = trinary, floor
+        self._cost, self._clearance, self._wall = cost, clearance, wall
         self._ix0, self._iy0 = new.ix0, new.iy0
         self._snapshot = None
 
@@ -660,6 +703,24 @@ class GlobalCostmap:
         self._wall[ir0:ir1, ic0:ic1] = wall[inner]
 
 
+def footprint_points(
+    pose: tuple[float, float, float],
+    front_m: float,
+    rear_m: float,
+    half_width_m: float,
+    step_m: float,
+) -> FloatArray:
+    """Points (n, 2, map frame) every ``step_m`` over the footprint rectangle at ``pose``
+    (``front_m`` ahead of base_link, ``rear_m`` behind, ``half_width_m`` either side)."""
+    xs = np.arange(-rear_m, front_m + 1e-9, step_m)
+    ys = np.arange(-half_width_m, half_width_m + 1e-9, step_m)
+    bx, by = np.meshgrid(xs, ys)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    wx = pose[0] + c * bx.ravel() - s * by.ravel()
+    wy = pose[1] + s * bx.ravel() + c * by.ravel()
+    return np.column_stack([wx, wy])
+
+
 class DrivenFloor:
     """Floor known to hold the robot: cells its footprint has covered and cells the arm's
     floor sensor has seen (map frame, ``resolution_m`` cells in a set). The arm senses
@@ -685,14 +746,8 @@ class DrivenFloor:
         self, pose: tuple[float, float, float], front_m: float, rear_m: float, half_width_m: float
     ) -> None:
         """Mark the cells under the footprint rectangle at ``pose``."""
-        step = self.resolution_m / 2.0
-        xs = np.arange(-rear_m, front_m + 1e-9, step)
-        ys = np.arange(-half_width_m, half_width_m + 1e-9, step)
-        bx, by = np.meshgrid(xs, ys)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        wx = pose[0] + c * bx.ravel() - s * by.ravel()
-        wy = pose[1] + s * bx.ravel() + c * by.ravel()
-        self._cells.update(self._keys(np.column_stack([wx, wy])))
+        points = footprint_points(pose, front_m, rear_m, half_width_m, self.resolution_m / 2.0)
+        self._cells.update(self._keys(points))
 
     def contains(self, xy: npt.ArrayLike) -> BoolArray:
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)

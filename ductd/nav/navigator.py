@@ -67,6 +67,7 @@ from .costmap import (
     HazardLayer,
     LocalCostmap,
     MapPatch,
+    footprint_points,
     nearest_traversable,
     overlay_local,
 )
@@ -458,6 +459,18 @@ class Navigator:
             self.add_scan(now_s, local_points_xy, pose[:2])
         if map_update is not None:
             self.update_map(map_update, now_s, robot_xy=pose[:2])
+        # the floor under the body, half a cell in from its edges: free even where the
+        # laser never saw it (behind the start pose)
+        inset = 0.5 * cfg.resolution_m
+        self.global_map.mark_floor(
+            footprint_points(
+                pose,
+                cfg.footprint_front_m - inset,
+                cfg.footprint_rear_m - inset,
+                cfg.footprint_half_width_m - inset,
+                0.5 * cfg.resolution_m,
+            )
+        )
 
         if self._dead_end is not None:
             return self._run_dead_end(now_s, pose)
