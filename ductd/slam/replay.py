@@ -69,11 +69,11 @@ def default_config(log_format: str, resolution_m: float = 0.05) -> SlamConfig:
         field_margin_m=0.5,
         loop_radius_m=2.0,
         loop_min_travel_m=6.0,
-        # what the daemon drifts in simulated ducts between closures (measured on
-        # recorded missions, loop closure off: up to 0.2 m and 5 deg over 10 m of new
-        # duct); a short loop's candidate in the next duct of a grid a metre apart
-        # needs a larger correction and is refused
-        loop_drift_m=(0.10, 0.03),
+        # the drift a closure may correct: true closures in recorded missions corrected
+        # at most 0.27 m and 5 deg (6-40 m of travel since the candidate); false ones,
+        # onto the next duct of a network on a 1 m grid, 0.35-0.8 m after 6-17 m
+        # (tests/test_slam_loops.py has the case)
+        loop_drift_m=(0.10, 0.015),
         loop_drift_rad=(math.radians(3.0), math.radians(0.15)),
     )
 
