@@ -12,8 +12,8 @@ from ductd.slam.grid import (
     UNKNOWN,
     GridConfig,
     OccupancyGrid,
-    _mark,
-    _ray_mask,
+    _counts,
+    _ray_counts,
     ray_samples,
 )
 
@@ -116,8 +116,8 @@ def test_far_tiles_are_dropped() -> None:
 
 
 @pytest.mark.parametrize("step_cells", [1.0, 0.5])
-def test_the_fused_ray_mask_marks_the_cells_of_the_ray_samples(step_cells: float) -> None:
-    """``insert_scan`` clears with ``_ray_mask``: exactly the cells of ``ray_samples``."""
+def test_the_fused_ray_counts_count_the_ray_samples(step_cells: float) -> None:
+    """``insert_scan`` clears with ``_ray_counts``: exactly the ray samples, per cell."""
     rng = np.random.default_rng(2)
     res = 0.05
     for _ in range(20):
@@ -130,7 +130,32 @@ def test_the_fused_ray_mask_marks_the_cells_of_the_ray_samples(step_cells: float
         hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
         nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
         samples = ray_samples(origin, ends, step_cells, res, res * 0.5)
-        expected = _mark(samples, lo, nx, ny, res)
-        got = _ray_mask(origin, ends, step_cells, res, res * 0.5, lo, nx, ny)
+        expected = _counts(samples, lo, nx, ny, res)
+        got = _ray_counts(origin, ends, step_cells, res, res * 0.5, lo, nx, ny)
         assert expected.any()
         assert np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("share", [0.0, 0.1])
+def test_short_readings_among_many_beams_beside_a_wall_are_noise(share: float) -> None:
+    """A laser 0.125 m from a wall at y = 0.125 (mid-cell), scanned 200 times with 1 cm
+    range noise. Some 60 beams per cell end on the wall beside it, and in many scans one
+    of them ends short, in the row of cells in front of the wall. Counted as hits
+    (share 0: any hit marks the cell) they leave that row occupied in places; with a
+    10 % share of the beams reaching the cell it stays free. The wall row is occupied."""
+    rng = np.random.default_rng(4)
+    grid = OccupancyGrid(GridConfig(hit_min_share=share))
+    angles = np.radians(np.arange(20.0, 160.0, 0.352))
+    for _ in range(200):
+        ranges = 0.125 / np.sin(angles) + rng.normal(0.0, 0.01, angles.size)
+        ends = np.column_stack([ranges * np.cos(angles), ranges * np.sin(angles)])
+        grid.insert_scan([0.0, 0.0], ends, np.ones(angles.size, dtype=bool))
+    window = grid.full_window()
+    rows = grid.trinary(window)
+    ix = np.arange(-4, 4) - window.ix0  # x -0.2 .. 0.2
+    front, wall = rows[1 - window.iy0, ix], rows[2 - window.iy0, ix]
+    assert (wall == OCCUPIED).all()
+    if share:
+        assert (front == FREE).all()
+    else:
+        assert (front == OCCUPIED).any()

@@ -27,6 +27,7 @@ FloatArray = npt.NDArray[np.float64]
 F32Array = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 Int8Array = npt.NDArray[np.int8]
+IntArray = npt.NDArray[np.int64]
 
 TILE_CELLS = 64
 
@@ -46,6 +47,12 @@ class GridConfig:
     occupied_thresh: float = 0.65
     free_thresh: float = 0.196
     ray_step_cells: float = 1.0  # sample spacing along a beam's major axis, in cells
+    # in one scan a cell counts as hit only when at least this share of the beam samples
+    # reaching it end in it (the others pass through): beside a wall 0.12 m away some 60
+    # beams cross each cell of the row in front of it, and the 1 cm range noise puts one
+    # of them short there in a third of the scans; counted as a hit, that row would fill
+    # with occupied specks and close a 0.25 m duct for the planner
+    hit_min_share: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.resolution_m <= 0.10:
@@ -54,6 +61,8 @@ class GridConfig:
             raise ValueError("need logodds_min < 0 < logodds_max")
         if not 0.0 < self.ray_step_cells <= 1.0:
             raise ValueError("ray_step_cells must be in (0, 1]")
+        if not 0.0 <= self.hit_min_share < 1.0:
+            raise ValueError("hit_min_share must be in [0, 1)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -234,11 +243,12 @@ class OccupancyGrid:
         hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
         nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
         win = self.window(int(lo[0]), int(lo[1]), nx, ny)
-        free = _ray_mask(origin, ends, self.config.ray_step_cells, res, res * 0.5, lo, nx, ny)
-        occupied = _mark(ends[hits], lo, nx, ny, res)
-        free &= ~occupied
-        values = win.values
         cfg = self.config
+        passed = _ray_counts(origin, ends, cfg.ray_step_cells, res, res * 0.5, lo, nx, ny)
+        ended = _counts(ends[hits], lo, nx, ny, res)
+        occupied = (ended > 0) & (ended >= cfg.hit_min_share * (ended + passed))
+        free = (passed > 0) & ~occupied
+        values = win.values
         values[free] += np.float32(weight * cfg.logodds_miss)
         values[occupied] += np.float32(weight * cfg.logodds_hit)
         touched = free | occupied
@@ -297,6 +307,16 @@ def _mark(points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: 
     return mask.reshape(ny, nx)
 
 
+def _counts(
+    points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: float
+) -> IntArray:
+    """How many of ``points`` each cell of a window holds."""
+    if not points.shape[0]:
+        return np.zeros((ny, nx), dtype=np.int64)
+    cells = np.floor(points / res).astype(np.int64) - lo
+    return np.bincount(cells[:, 1] * nx + cells[:, 0], minlength=ny * nx).reshape(ny, nx)
+
+
 def _beam_samples(
     origin: FloatArray, ends: FloatArray, step_cells: float, res: float, stop_short_m: float
 ) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray]:
@@ -315,7 +335,7 @@ def _beam_samples(
     return unit, counts, dist
 
 
-def _ray_mask(
+def _ray_counts(
     origin: FloatArray,
     ends: FloatArray,
     step_cells: float,
@@ -324,22 +344,20 @@ def _ray_mask(
     lo: npt.NDArray[np.int64],
     nx: int,
     ny: int,
-) -> BoolArray:
-    """``_mark(ray_samples(...), lo, nx, ny, res)`` without the (n, 2) sample array: the
+) -> IntArray:
+    """``_counts(ray_samples(...), lo, nx, ny, res)`` without the (n, 2) sample array: the
     same samples, the same cells (the same floating-point operations, x and y apart),
-    in half the time."""
+    in half the time. At ``step_cells`` 1 a beam samples a cell at most once."""
     unit, counts, dist = _beam_samples(origin, ends, step_cells, res, stop_short_m)
-    mask = np.zeros(ny * nx, dtype=bool)
     if dist.size == 0:
-        return mask.reshape(ny, nx)
+        return np.zeros((ny, nx), dtype=np.int64)
     cells = []
     for axis in (0, 1):
         coord = np.repeat(unit[:, axis], counts) * dist
         coord += origin[axis]
         coord /= res
         cells.append(np.floor(coord).astype(np.int64) - lo[axis])
-    mask[cells[1] * nx + cells[0]] = True
-    return mask.reshape(ny, nx)
+    return np.bincount(cells[1] * nx + cells[0], minlength=ny * nx).reshape(ny, nx)
 
 
 def ray_samples(
