@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ductd.slam.posegraph import LOOP, PoseGraph
 from ductd.slam.se2 import between, compose, wrap_angle
@@ -65,3 +66,19 @@ def test_optimise_without_loops_keeps_the_odometry_chain() -> None:
     before = graph.poses
     graph.optimise()
     assert np.allclose(graph.poses, before, atol=1e-6)
+
+
+def test_travel_between_nodes_takes_the_shortest_way_through_closures() -> None:
+    graph = PoseGraph()
+    info = np.eye(3)
+    for k in range(10):
+        graph.add_node([float(k), 0.0, 0.0])
+        if k:
+            graph.add_edge(k - 1, k, [1.0, 0.0, 0.5 if k == 3 else 0.0], info)
+    assert graph.travel_m(0, 9, 1.0, 0.1) == pytest.approx(9.05)  # along the chain
+    graph.add_edge(0, 9, [9.0, 0.0, 0.0], info, LOOP)
+    assert graph.travel_m(0, 9, 1.0, 0.1) == pytest.approx(1.0)  # the closure
+    assert graph.travel_m(9, 0, 1.0, 0.1) == pytest.approx(1.0)  # either way
+    assert graph.travel_m(1, 8, 1.0, 0.1) == pytest.approx(3.0)  # 1 -> 0 -> 9 -> 8
+    assert graph.travel_m(2, 6, 1.0, 0.1) == pytest.approx(4.05)  # the chain is shorter
+    assert graph.travel_m(4, 4, 1.0, 0.1) == 0.0

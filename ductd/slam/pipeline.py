@@ -21,7 +21,8 @@ For each scan:
    featureless duct): a closure along a duct constrains only across it and the heading,
    so a wrong position along it cannot fold the map. With ``loop_drift_m`` /
    ``loop_drift_rad`` set, a closure may correct the pose only by as much as odometry and
-   scan matching can have drifted over the travel since the candidate (``loop_bounds``):
+   scan matching can have drifted over the travel from the candidate (``loop_bounds``;
+   the shortest way through the pose graph, so closures since shorten it):
    the search looks no farther, and a larger constrained correction is refused. In a
    network of look-alike ducts a metre apart, a short loop's candidate may lie in the
    next duct, where the best match is a copy of the robot's own duct moved across.
@@ -210,6 +211,12 @@ class SlamConfig:
     # scans taken between it and the next (at 0.1 m/s and 0.25 m spacing, ~25), and one
     # keyframe's view must be enough to call a cell free (4 x -0.40 < logit(0.196)).
     map_keyframe_weight: float = 4.0
+
+
+#: The drift bounds' travel between two keyframes (``PoseGraph.travel_m``): a loop edge
+#: counts as this much travel (its own error), a turn this much per radian.
+LOOP_EDGE_TRAVEL_M = 1.0
+TURN_TRAVEL_M_PER_RAD = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -615,7 +622,11 @@ class Slam:
         """The loop search window for ``candidate -> current``: ``loop_search`` narrowed
         to the drift bounds over the travel between them (``loop_bounds``)."""
         cfg = self.config
-        travel_m = self.keyframes[current].travel_m - self.keyframes[candidate].travel_m
+        travel_m = 0.0
+        if cfg.loop_drift_m is not None or cfg.loop_drift_rad is not None:
+            travel_m = self.graph.travel_m(
+                candidate, current, LOOP_EDGE_TRAVEL_M, TURN_TRAVEL_M_PER_RAD
+            )
         half_xy_m, half_theta_rad = loop_bounds(
             travel_m, cfg.loop_drift_m, cfg.loop_drift_rad, cfg.loop_search
         )

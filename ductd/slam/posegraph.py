@@ -19,12 +19,14 @@ drift, whose initial error is large.)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 from scipy import sparse
+from scipy.sparse import csgraph
 from scipy.sparse import linalg as sparse_linalg
 
 from .se2 import between, wrap_angle
@@ -113,6 +115,34 @@ class PoseGraph:
         edge = Edge(i, j, np.asarray(measurement, dtype=np.float64).reshape(3), info, kind)
         self.edges.append(edge)
         return edge
+
+    def travel_m(
+        self, source: int, target: int, loop_travel_m: float, turn_travel_m_per_rad: float
+    ) -> float:
+        """The shortest way from node ``source`` to node ``target`` through the graph,
+        in metres of travel: an odometry edge counts its translation plus
+        ``turn_travel_m_per_rad`` per radian of turn, a loop edge ``loop_travel_m``. What
+        odometry could have drifted between two nodes grows with this, not with the
+        travel along the trajectory: a closure since ties them closer."""
+        if source == target:
+            return 0.0
+        shortest: dict[tuple[int, int], float] = {}  # one edge per pair: the shortest
+        for e in self.edges:
+            weight = (
+                loop_travel_m
+                if e.kind == LOOP
+                else math.hypot(e.measurement[0], e.measurement[1])
+                + turn_travel_m_per_rad * abs(float(e.measurement[2]))
+            )
+            key = (min(e.i, e.j), max(e.i, e.j))
+            shortest[key] = min(weight, shortest.get(key, math.inf))
+        n = len(self._poses)
+        pairs = np.array(list(shortest), dtype=np.intp).reshape(-1, 2)
+        # a zero weight would read as no edge: every edge costs at least a micrometre
+        weights = np.maximum(np.fromiter(shortest.values(), dtype=np.float64), 1e-6)
+        graph = sparse.csr_matrix((weights, (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        distances = csgraph.dijkstra(graph, directed=False, indices=source)
+        return float(distances[target])
 
     def chi2(self) -> float:
         if not self.edges:
