@@ -82,3 +82,6 @@ def test_travel_between_nodes_takes_the_shortest_way_through_closures() -> None:
     assert graph.travel_m(1, 8, 1.0, 0.1) == pytest.approx(3.0)  # 1 -> 0 -> 9 -> 8
     assert graph.travel_m(2, 6, 1.0, 0.1) == pytest.approx(4.05)  # the chain is shorter
     assert graph.travel_m(4, 4, 1.0, 0.1) == 0.0
+    along_a_duct = np.diag([0.0, 1.0, 1.0])  # leaves x free: no shortcut
+    graph.add_edge(2, 6, [4.0, 0.0, 0.0], along_a_duct, LOOP)
+    assert graph.travel_m(2, 6, 1.0, 0.1) == pytest.approx(4.05)

@@ -46,6 +46,12 @@ class Edge:
     kind: str = ODOMETRY
 
 
+def _pins_translation(information: FloatArray) -> bool:
+    """Whether an edge's information (3, 3) constrains both translations."""
+    eigval = np.linalg.eigvalsh(0.5 * (information[:2, :2] + information[:2, :2].T))
+    return bool(eigval[0] > 1e-9 * max(float(eigval[1]), 1e-300))
+
+
 class _EdgeArrays(NamedTuple):
     i: npt.NDArray[np.intp]
     j: npt.NDArray[np.intp]
@@ -121,13 +127,17 @@ class PoseGraph:
     ) -> float:
         """The shortest way from node ``source`` to node ``target`` through the graph,
         in metres of travel: an odometry edge counts its translation plus
-        ``turn_travel_m_per_rad`` per radian of turn, a loop edge ``loop_travel_m``. What
-        odometry could have drifted between two nodes grows with this, not with the
-        travel along the trajectory: a closure since ties them closer."""
+        ``turn_travel_m_per_rad`` per radian of turn, a loop edge that pins both
+        translations ``loop_travel_m``. What odometry could have drifted between two
+        nodes grows with this, not with the travel along the trajectory: a closure since
+        ties them closer. A closure along a featureless duct leaves the position along it
+        free, so it is no shortcut (the drift along the duct keeps growing)."""
         if source == target:
             return 0.0
         shortest: dict[tuple[int, int], float] = {}  # one edge per pair: the shortest
         for e in self.edges:
+            if e.kind == LOOP and not _pins_translation(e.information):
+                continue
             weight = (
                 loop_travel_m
                 if e.kind == LOOP
