@@ -192,6 +192,7 @@ def bench_closed_loop(quick: bool) -> None:
             print(
                 f"  {run.name:14s} goals {len(run.outcomes):3d}  reachable ok {ok}/{n_reach}  "
                 f"collisions {run.collisions}  falls {run.falls}  "
+                f"path ratio max {max(run.path_ratios, default=math.nan):.3f}  "
                 f"wall {run.wall_s:6.1f} s (map {run.map_s:.1f} s)",
                 flush=True,
             )

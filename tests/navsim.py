@@ -38,7 +38,7 @@ from drivers.spec import RobotSpec
 from ductd.config import RobotConfig
 from ductd.motion import BodyVelocity, clamp_velocity, ramp_velocity, wheel_speeds
 from ductd.nav.config import NavConfig
-from ductd.nav.costmap import scan_end_points
+from ductd.nav.costmap import Costmap, scan_end_points
 from ductd.nav.navigator import Navigator, NavOutput
 from ductd.slam.grid import GridConfig, OccupancyGrid
 
@@ -213,6 +213,8 @@ class GoalOutcome:
     falls: int
     clearance_samples_m: list[float] = field(default_factory=list)
     first_plan_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    # the costmap the first plan searched (the global one with the local layer laid over)
+    first_plan_costmap: Costmap | None = None
     start_map: tuple[float, float] = (0.0, 0.0)
 
 
@@ -397,6 +399,7 @@ class ClosedLoop:
             if planned == 0.0 and len(output.path_xy):
                 planned = float(np.hypot(*np.diff(output.path_xy, axis=0).T).sum())
                 outcome.first_plan_xy = output.path_xy.copy()
+                outcome.first_plan_costmap = self.navigator.plan_costmap
             if output.status in ("succeeded", "failed"):
                 status, reason = output.status, output.reason
                 break
@@ -497,10 +500,12 @@ def run_world(
     rng = np.random.default_rng(seed + 7)
     for goal, reachable in sample_goals(cl, rng, goals_reachable, goals_unreachable):
         start = cl.pose()[:2]
-        costmap = cl.navigator.global_map.costmap()
         timeout = 120.0 + timeout_per_m_s * math.hypot(goal[0] - start[0], goal[1] - start[1])
         outcome = cl.run_goal(goal, reachable=reachable, timeout_s=timeout)
         run.outcomes.append(outcome)
+        # the shortest path on the grid the first plan searched: after a wedge the local
+        # layer holds obstacles the global map does not
+        costmap = outcome.first_plan_costmap
         if outcome.status == "succeeded" and len(outcome.first_plan_xy) and costmap is not None:
             shortest = shortest_path_length_m(costmap, start, goal, cl.nav_config)
             if math.isfinite(shortest) and shortest > 0.3:

@@ -158,6 +158,7 @@ class Navigator:
         self.plan: PlanResult | None = None
         self.path = _EMPTY
         self.plan_count = 0
+        self.plan_costmap: Costmap | None = None  # what the last plan searched
         self._pose: Pose | None = None
         self._next_replan_s = -math.inf
         self._last_blocked_replan_s = -math.inf
@@ -632,10 +633,12 @@ class Navigator:
         if self.local.costmap is not None:
             merged = overlay_local(gmap, self.local.costmap, cfg)
             result = self.planner.plan(merged, pose[:2], goal)
+            self.plan_costmap = merged
             if not result.ok and merged is not gmap:
                 result = None  # the local layer may be noisy: try the global map alone
         if result is None:
             result = self.planner.plan(gmap, pose[:2], goal)
+            self.plan_costmap = gmap
         self.plan_count += 1
         if not result.ok:
             self._fail(result.reason)

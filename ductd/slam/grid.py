@@ -48,11 +48,14 @@ class GridConfig:
     free_thresh: float = 0.196
     ray_step_cells: float = 1.0  # sample spacing along a beam's major axis, in cells
     # in one scan a cell counts as hit only when at least this share of the beam samples
-    # reaching it end in it (the others pass through): beside a wall 0.12 m away some 60
+    # reaching it end in it (the others pass through). Beside a wall 0.12 m away some 60
     # beams cross each cell of the row in front of it, and the 1 cm range noise puts one
-    # of them short there in a third of the scans; counted as a hit, that row would fill
-    # with occupied specks and close a 0.25 m duct for the planner
-    hit_min_share: float = 0.1
+    # of them short there in a third of the scans: counted as hits (share 0), that row
+    # fills with occupied specks that close a 0.25 m duct for the planner, so the live
+    # map the navigator reads uses 0.1 (``ductd/tasks/mapping.py``). SLAM keeps 0: a wall
+    # seen at a grazing angle far ahead is crossed by more beams than end on it, and
+    # losing those cells bent the 40 m duct's map.
+    hit_min_share: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.resolution_m <= 0.10:

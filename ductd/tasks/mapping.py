@@ -46,7 +46,7 @@ import math
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -75,6 +75,9 @@ FloatArray = npt.NDArray[np.float64]
 
 #: How far a beam with no return clears the live map (see ``MapKeeper.add_scan``).
 NO_RETURN_CLEAR_M = 3.0
+#: The live map counts a hit only where 10 % of the beams reaching a cell end there
+#: (``GridConfig.hit_min_share``): no noise specks in front of near walls for the planner.
+LIVE_MAP_HIT_MIN_SHARE = 0.1
 
 #: Scans are not mapped while the fused pose is farther than this from the start.
 MAX_EXTENT_M = 5_000.0
@@ -131,7 +134,8 @@ class MapKeeper:
         self, slam: Slam, *, keyframes_per_scan: int = 8, rebuild_shift_m: float | None = None
     ) -> None:
         self.slam = slam
-        self.grid = OccupancyGrid(slam.config.grid)
+        self.grid_config = replace(slam.config.grid, hit_min_share=LIVE_MAP_HIT_MIN_SHARE)
+        self.grid = OccupancyGrid(self.grid_config)
         self.keyframes_per_scan = keyframes_per_scan
         self.rebuild_shift_m = (
             0.5 * slam.config.grid.resolution_m if rebuild_shift_m is None else rebuild_shift_m
@@ -157,7 +161,7 @@ class MapKeeper:
         self._inserted = count
         if outcome.loop_closed and outcome.map_shift_m >= self.rebuild_shift_m:
             # from the next scan on: this one carried the correction's own work
-            self._next = OccupancyGrid(self.slam.config.grid)
+            self._next = OccupancyGrid(self.grid_config)
             self._next_inserted = 0
         elif self._next is not None:
             end = min(self._next_inserted + self.keyframes_per_scan, count)
