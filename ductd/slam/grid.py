@@ -54,8 +54,10 @@ class GridConfig:
     # fills with occupied specks that close a 0.25 m duct for the planner, so the live
     # map the navigator reads uses 0.1 (``ductd/tasks/mapping.py``). SLAM keeps 0: a wall
     # seen at a grazing angle far ahead is crossed by more beams than end on it, and
-    # losing those cells bent the 40 m duct's map.
+    # losing those cells bent the 40 m duct's map. The share applies only to cells within
+    # hit_share_range_m of the scan's origin, where a cell subtends many beams.
     hit_min_share: float = 0.0
+    hit_share_range_m: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.resolution_m <= 0.10:
@@ -66,6 +68,8 @@ class GridConfig:
             raise ValueError("ray_step_cells must be in (0, 1]")
         if not 0.0 <= self.hit_min_share < 1.0:
             raise ValueError("hit_min_share must be in [0, 1)")
+        if not self.hit_share_range_m >= 0.0:
+            raise ValueError("hit_share_range_m must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -249,7 +253,10 @@ class OccupancyGrid:
         cfg = self.config
         passed = _ray_counts(origin, ends, cfg.ray_step_cells, res, res * 0.5, lo, nx, ny)
         ended = _counts(ends[hits], lo, nx, ny, res)
-        occupied = (ended > 0) & (ended >= cfg.hit_min_share * (ended + passed))
+        occupied = ended > 0
+        if cfg.hit_min_share > 0.0:
+            near = _near_origin(origin, lo, nx, ny, res, cfg.hit_share_range_m)
+            occupied &= ~near | (ended >= cfg.hit_min_share * (ended + passed))
         free = (passed > 0) & ~occupied
         values = win.values
         values[free] += np.float32(weight * cfg.logodds_miss)
@@ -308,6 +315,15 @@ def _mark(points: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: 
         cells = np.floor(points / res).astype(np.int64) - lo
         mask[cells[:, 1] * nx + cells[:, 0]] = True
     return mask.reshape(ny, nx)
+
+
+def _near_origin(
+    origin: FloatArray, lo: npt.NDArray[np.int64], nx: int, ny: int, res: float, range_m: float
+) -> BoolArray:
+    """A window-sized mask of the cells whose centre is within ``range_m`` of ``origin``."""
+    cx = (np.arange(nx) + lo[0] + 0.5) * res - origin[0]
+    cy = (np.arange(ny) + lo[1] + 0.5) * res - origin[1]
+    return np.asarray(cx[None, :] ** 2 + cy[:, None] ** 2 <= range_m**2, dtype=bool)
 
 
 def _counts(
