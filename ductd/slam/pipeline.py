@@ -302,7 +302,8 @@ class Slam:
         self._travel_m = 0.0
         self._last_pose: FloatArray | None = None
         self._loop_queue: collections.deque[tuple[int, int]] = collections.deque()
-        self._loop_submap: tuple[int, int, DistanceField] | None = None  # searched next
+        # searched next: candidate, current, the submap's field, the search window
+        self._loop_submap: tuple[int, int, DistanceField, SearchWindow] | None = None
         self._loop_edges_added = False
         self._pending: _PendingCorrection | None = None
 
@@ -506,9 +507,9 @@ class Slam:
     def _verify_next(self) -> None:
         """The next half of a candidate's verification: its submap, or its search."""
         if self._loop_submap is not None:
-            candidate, current, local_field = self._loop_submap
+            candidate, current, local_field, window = self._loop_submap
             self._loop_submap = None
-            edge = self._verify_loop(candidate, current, local_field)
+            edge = self._verify_loop(candidate, current, local_field, window)
             if edge is not None:
                 z, info = edge
                 self.graph.add_edge(candidate, current, z, info, LOOP)
@@ -517,9 +518,10 @@ class Slam:
             return
         candidate, current = self._loop_queue.popleft()
         self.stats.loop_candidates += 1
-        submap_field = self._loop_field(candidate, current)
+        window = self._loop_window(candidate, current)
+        submap_field = self._loop_field(candidate, current, window.half_xy_m)
         if submap_field is not None:
-            self._loop_submap = (candidate, current, submap_field)
+            self._loop_submap = (candidate, current, submap_field, window)
 
     def _optimise(self) -> float | None:
         """Optimise a copy of the graph; apply it now if it hardly moves the keyframes
@@ -594,9 +596,10 @@ class Slam:
                 break
         return chosen
 
-    def _loop_field(self, candidate: int, current: int) -> DistanceField | None:
+    def _loop_field(self, candidate: int, current: int, reach_m: float) -> DistanceField | None:
         """The distance field of a submap of the keyframes around ``candidate`` (those
-        at least half ``loop_min_travel_m`` of travel before ``current``)."""
+        at least half ``loop_min_travel_m`` of travel before ``current``), covering the
+        scan of ``current`` moved up to ``reach_m``."""
         cfg = self.config
         travel_now = self.keyframes[current].travel_m
         lo = max(0, candidate - cfg.loop_submap_keyframes)
@@ -613,7 +616,6 @@ class Slam:
             kf = self.keyframes[k]
             self._insert(submap, self.graph.pose(k), kf.points_xy.astype(np.float64), kf.laser_pose)
         guess = self.graph.pose(current)
-        reach_m = self._loop_window(candidate, current).half_xy_m
         half = cfg.max_range_m + reach_m + cfg.field_margin_m
         local_field = DistanceField.from_window(submap.window_around(guess[:2], half), cfg.matcher)
         return local_field if local_field.wall_count else None
@@ -633,14 +635,14 @@ class Slam:
         return replace(cfg.loop_search, half_xy_m=half_xy_m, half_theta_rad=half_theta_rad)
 
     def _verify_loop(
-        self, candidate: int, current: int, local_field: DistanceField
+        self, candidate: int, current: int, local_field: DistanceField, window: SearchWindow
     ) -> tuple[FloatArray, FloatArray] | None:
         """The loop edge ``candidate -> current`` from a search of ``current``'s scan in
-        ``local_field`` (``_loop_field``), or ``None`` when the match does not hold."""
+        ``local_field`` (``_loop_field``) over ``window`` (``_loop_window``), or ``None``
+        when the match does not hold."""
         cfg = self.config
         guess = self.graph.pose(current)
         points = self.keyframes[current].points_xy.astype(np.float64)
-        window = self._loop_window(candidate, current)
         found = correlative_search(local_field, points, guess, window)
         refined = match_scan(local_field, points, found.pose, np.diag([1.0, 1.0, 0.3]), cfg.matcher)
         if (
