@@ -159,3 +159,15 @@ def test_short_readings_among_many_beams_beside_a_wall_are_noise(share: float) -
         assert (front == FREE).all()
     else:
         assert (front == OCCUPIED).any()
+
+
+def test_a_grid_taken_with_other_settings_keeps_its_cells_and_updates_by_the_new_ones() -> None:
+    grid = OccupancyGrid()
+    grid.insert_scan([0.0, 0.0], [[1.0, 0.0]], [True])
+    live = grid.with_config(GridConfig(hit_min_share=0.1))
+    assert live.config.hit_min_share == 0.1 and grid.config.hit_min_share == 0.0
+    assert _cell(live, 1.0, 0.01) == _cell(grid, 1.0, 0.01) > 0.0
+    live.insert_scan([0.0, 0.0], [[0.0, 1.0]], [True])  # the copy's cells are its own
+    assert _cell(grid, 0.01, 1.0) == 0.0 < _cell(live, 0.01, 1.0)
+    with pytest.raises(ValueError, match=r"0\.05 m grid as a 0\.1 m"):
+        grid.with_config(GridConfig(resolution_m=0.1))

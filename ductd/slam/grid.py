@@ -116,6 +116,17 @@ class OccupancyGrid:
         out._tiles = {key: tile.copy() for key, tile in self._tiles.items()}
         return out
 
+    def with_config(self, config: GridConfig) -> OccupancyGrid:
+        """A copy that updates by ``config`` (same cell size), e.g. a map loaded with the
+        SLAM grid's settings taken back as the live map."""
+        if not math.isclose(config.resolution_m, self.resolution_m, rel_tol=1e-9):
+            raise ValueError(
+                f"cannot take a {self.resolution_m} m grid as a {config.resolution_m} m one"
+            )
+        out = self.copy()
+        out.config = config
+        return out
+
     def tile_arrays(self) -> tuple[npt.NDArray[np.int64], F32Array]:
         """Every tile, for saving: keys ``(t, 2)`` (tile x, tile y) and the log-odds
         ``(t, TILE_CELLS, TILE_CELLS)`` (copies, ``[iy, ix]`` within a tile)."""

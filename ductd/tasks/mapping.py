@@ -150,8 +150,9 @@ class MapKeeper:
         return self._next is not None
 
     def restore(self, grid: OccupancyGrid) -> None:
-        """The live map saved with the SLAM state, which holds every keyframe so far."""
-        self.grid = grid
+        """The live map saved with the SLAM state, which holds every keyframe so far
+        (loaded with the SLAM grid's settings: it goes on with the live map's own)."""
+        self.grid = grid.with_config(self.grid_config)
         self._inserted = len(self.slam.keyframes)
         self._next = None
 
