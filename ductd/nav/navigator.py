@@ -450,12 +450,15 @@ class Navigator:
             self.follower.reset_motion()
             return self._output(0.0, 0.0, "pose is not finite: stopped", replanned=False)
         self._pose = pose
-        self.driven.add_footprint(
-            pose, cfg.footprint_front_m, cfg.footprint_rear_m, cfg.footprint_half_width_m
+        body = footprint_points(
+            pose,
+            cfg.footprint_front_m,
+            cfg.footprint_rear_m,
+            cfg.footprint_half_width_m,
+            0.5 * cfg.resolution_m,
         )
-        self.footprint_floor.add_footprint(
-            pose, cfg.footprint_front_m, cfg.footprint_rear_m, cfg.footprint_half_width_m
-        )
+        self.driven.add_points(body)
+        self.footprint_floor.add_points(body)
         if local_points_xy is not None:
             self.add_scan(now_s, local_points_xy, pose[:2])
         if map_update is not None:
