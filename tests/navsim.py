@@ -329,7 +329,9 @@ class ClosedLoop:
         )
         points = None
         if now >= self._next_scan_s - 1e-9:
-            points = self.scan_points_map()
+            # a scan the local costmap does not want yet is not turned into points (as
+            # the mission task does: the costmap updates at ``local_update_period_s``)
+            points = self.scan_points_map() if nav.scan_due(now) else None
             self._next_scan_s += 1.0 / SCAN_HZ
         output = None
         if points is not None:

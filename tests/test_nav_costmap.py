@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers.sim.config import SimConfig
 from drivers.sim.geometry import WorldGeometry
@@ -21,6 +24,7 @@ from ductd.nav.costmap import (
     HazardLayer,
     LocalCostmap,
     MapPatch,
+    _Box,
     build_costmap,
     inflate,
     scan_end_points,
@@ -174,6 +178,47 @@ def test_pasting_windows_gives_the_same_costmap_as_one_build() -> None:
     np.testing.assert_array_equal(merged.cost_at(pts), whole.cost_at(pts))
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_a_paste_works_out_only_what_changed_and_the_layers_are_as_rebuilt(seed: int) -> None:
+    """Windows pasted over a map (some repeating it, some changing a few cells, one
+    reaching past its edge): the costmap equals one whose every paste rebuilds the whole
+    window; a paste that changes nothing keeps the same snapshot."""
+    rng = np.random.default_rng(seed)
+    grid = corridor(0.40, length_m=4.0)
+    incremental = GlobalCostmap(CONFIG, HazardLayer())
+    reference = GlobalCostmap(CONFIG, HazardLayer())
+    for layer in (incremental, reference):
+        layer.paste(MapPatch(IX0, IY0, RES, grid))
+    for _ in range(6):
+        ny, nx = grid.shape
+        r0, c0 = int(rng.integers(0, ny - 4)), int(rng.integers(-3, nx - 4))
+        h, w = int(rng.integers(4, ny - r0 + 1)), int(rng.integers(4, 24))
+        window = np.full((h, w), -1, np.int8)
+        inside = grid[r0 : r0 + h, max(c0, 0) : c0 + w]
+        window[:, max(-c0, 0) : max(-c0, 0) + inside.shape[1]] = inside
+        if rng.random() < 0.7:  # a few cells of news
+            k = int(rng.integers(1, 4))
+            window[rng.integers(0, h, k), rng.integers(0, w, k)] = rng.choice([-1, 0, 100], k)
+        before = current(incremental)
+        patch = MapPatch(IX0 + c0, IY0 + r0, RES, window)
+        incremental.paste(patch)
+        reference.paste(patch)
+        reference._mark_dirty(_Box(IX0 + c0, IY0 + r0, IX0 + c0 + w, IY0 + r0 + h))
+        after, full = current(incremental), current(reference)
+        np.testing.assert_array_equal(after.cost, full.cost)
+        np.testing.assert_array_equal(after.clearance_m, full.clearance_m)
+        assert after.wall_clearance_m is not None and full.wall_clearance_m is not None
+        np.testing.assert_array_equal(after.wall_clearance_m, full.wall_clearance_m)
+        if c0 >= 0 and np.array_equal(window, grid[r0 : r0 + h, c0 : c0 + w]):
+            assert after is before  # nothing changed: the planner's cache stays valid
+        grid = np.full_like(grid, -1)
+        grid[...] = incremental._trinary[
+            IY0 - incremental._iy0 : IY0 - incremental._iy0 + grid.shape[0],
+            IX0 - incremental._ix0 : IX0 - incremental._ix0 + grid.shape[1],
+        ]
+
+
 def test_floor_the_body_stood_on_is_free_in_every_later_paste() -> None:
     """The start pose with unknown floor behind it (the laser sees only ahead and aside):
     its cost is that of unknown space until the body's floor is marked, and stays low
@@ -301,3 +346,45 @@ def test_an_unknown_speck_amid_free_space_does_not_block_the_duct() -> None:
     assert float(cost.clearance_at(centre)[0]) > 0.1
     assert int(cost.cost_at(cost.centres_of([2], [30]))[0]) != 0
     assert int(cost.cost_at(cost.centres_of([5], [8]))[0]) == COST_UNKNOWN
+
+
+def _smoothed_reference(
+    ranges: np.ndarray, angles: np.ndarray, half: int, edge_jump_m: float = 0.06
+) -> np.ndarray:
+    """``scan_end_points``' smoothing written with NaN reductions over a window view."""
+    valid = np.isfinite(ranges) & (ranges >= 0.02) & (ranges <= 5.6)
+    r = np.where(valid, ranges, np.nan)
+    windows = np.lib.stride_tricks.sliding_window_view(r, 2 * half + 1)
+    count = np.isfinite(windows).sum(axis=1)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        spread = np.nanmax(windows, axis=1) - np.nanmin(windows, axis=1)
+        mean = np.nanmean(windows, axis=1)
+        centre = r[half:-half]
+        ok = np.isfinite(centre) & (count > half) & (spread <= edge_jump_m + 0.03 * centre)
+    smoothed = np.full_like(r, np.nan)
+    smoothed[half:-half] = np.where(ok, mean, centre)
+    keep = np.isfinite(smoothed)
+    return np.column_stack(
+        [smoothed[keep] * np.cos(angles[keep]), smoothed[keep] * np.sin(angles[keep])]
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.one_of(
+            st.floats(0.0, 6.0),
+            st.just(math.nan),
+            st.just(math.inf),
+        ),
+        min_size=8,
+        max_size=80,
+    ),
+    st.sampled_from([1, 2, 3]),
+)
+def test_scan_smoothing_matches_the_nan_reductions(values: list[float], half: int) -> None:
+    ranges = np.asarray(values)
+    angles = np.linspace(-1.0, 1.0, len(ranges))
+    fast = scan_end_points(ranges, angles, (0.0, 0.0, 0.0), smooth_beams=2 * half + 1)
+    np.testing.assert_array_equal(fast, _smoothed_reference(ranges, angles, half))

@@ -248,3 +248,36 @@ def test_a_head_on_contact_spans_the_duct_but_never_floor_already_driven() -> No
     assert out.status == "following" and out.v_m_s > 0.0 and abs(pose[2]) > 2.5
     back = nav.report_arm(t, (pose[0] - 0.21, pose[1]), floor_range_m=0.03, bumper_pressed=True)
     assert len(back) == 1 and back[0].kind == "contact"
+
+
+def test_the_local_costmap_takes_a_scan_at_its_update_rate() -> None:
+    """Scans every 0.1 s with a 0.2 s update period: every other one is due, also when
+    they arrive a few milliseconds early; a period of 0 takes every scan."""
+    nav = navigator_in_corridor()
+    due = []
+    for k in range(8):
+        now = 0.1 * k - (0.004 if k % 3 == 0 else 0.0)  # some scans a little early
+        due.append(nav.scan_due(now))
+        if due[-1]:
+            nav.add_scan(now, scan_of(0.6), (0.5, 0.0))
+    assert due == [True, False, True, False, True, False, True, False]
+    every = navigator_in_corridor(local_update_period_s=0.0)
+    assert every.scan_due(0.0)
+    every.add_scan(0.0, scan_of(0.6), (0.5, 0.0))
+    assert every.scan_due(0.05)
+
+
+def test_a_hazard_is_in_the_follower_grid_at_the_next_step_without_a_scan() -> None:
+    nav = navigator_in_corridor()
+    nav.add_scan(0.0, scan_of(0.6), (0.5, 0.0))
+    local = nav.local.costmap
+    assert local is not None
+    ahead = np.array([[0.8, 0.0]])
+    assert local.clearance_at(ahead)[0] > 0.2  # the duct's middle, 0.3 m from the walls
+    nav.set_goal(2.0, 0.0)
+    marked = nav.report_arm(0.05, (0.8, 0.0), floor_range_m=0.012, bumper_pressed=False)
+    assert marked and nav.local.hazards_changed
+    nav.step(0.1, (0.5, 0.0, 0.0), (0.0, 0.0))  # no scan: not due yet
+    rebuilt = nav.local.costmap
+    assert rebuilt is not None and rebuilt is not local and not nav.local.hazards_changed
+    assert rebuilt.clearance_at(ahead)[0] < 0.05  # the bump is in it

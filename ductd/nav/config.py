@@ -52,6 +52,16 @@ class NavConfig(BaseModel):
         le=12.0,
         description="side of the dense local clearance grid the path follower reads",
     )
+    local_update_period_s: float = Field(
+        0.2,
+        ge=0.0,
+        le=2.0,
+        description=(
+            "the local costmap takes the newest scan at most this often (5 Hz, as ROS's "
+            "local costmap updates; the path follower still runs on every control step "
+            "against it); 0: every scan"
+        ),
+    )
     local_history_s: float = Field(
         120.0,
         ge=0.0,

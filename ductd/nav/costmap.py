@@ -50,7 +50,6 @@ Three builders:
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -546,13 +545,29 @@ class GlobalCostmap:
         if nx == 0 or ny == 0:
             return
         box = _Box(patch.ix0, patch.iy0, patch.ix0 + nx, patch.iy0 + ny)
-        self._grow_to(box)
+        grew = self._grow_to(box)
         r0, c0 = box.iy0 - self._iy0, box.ix0 - self._ix0
         window = (slice(r0, r0 + ny), slice(c0, c0 + nx))
-        self._trinary[window] = np.where(
-            self._floor[window] & (values == GRID_UNKNOWN), GRID_FREE, values
+        new = np.where(self._floor[window] & (values == GRID_UNKNOWN), GRID_FREE, values)
+        if grew:
+            self._trinary[window] = new
+            self._mark_dirty(box)  # the new cells' layers were never worked out
+            return
+        # only the cells that changed need their layers worked out again (a cell's cost
+        # depends on the map within the inflation reach, which the rebuild pads by): a
+        # 12 m window pasted every few seconds mostly repeats what the costmap holds
+        rows, cols = np.nonzero(new != self._trinary[window])
+        if not len(rows):
+            return
+        self._trinary[window] = new
+        self._mark_dirty(
+            _Box(
+                box.ix0 + int(cols.min()),
+                box.iy0 + int(rows.min()),
+                box.ix0 + int(cols.max()) + 1,
+                box.iy0 + int(rows.max()) + 1,
+            )
         )
-        self._mark_dirty(box)
 
     def mark_floor(self, xy: npt.ArrayLike) -> None:
         """Points (n, 2, map frame) of floor the robot's body has stood on (see the class).
@@ -594,7 +609,8 @@ class GlobalCostmap:
         self.paste(patch)
         self._mark_floor_cells(floor_ix, floor_iy)
 
-    def _grow_to(self, box: _Box) -> None:
+    def _grow_to(self, box: _Box) -> bool:
+        """Make the arrays cover ``box``; whether they had to grow."""
         ny, nx = self._trinary.shape
         if nx and ny:
             have = _Box(self._ix0, self._iy0, self._ix0 + nx, self._iy0 + ny)
@@ -604,7 +620,7 @@ class GlobalCostmap:
                 and box.ix1 <= have.ix1
                 and box.iy1 <= have.iy1
             ):
-                return
+                return False
             need = have.union(box)
         else:
             need = box
@@ -635,6 +651,7 @@ class GlobalCostmap:
         self._cost, self._clearance, self._wall = cost, clearance, wall
         self._ix0, self._iy0 = new.ix0, new.iy0
         self._snapshot = None
+        return True
 
     def _mark_dirty(self, box: _Box) -> None:
         self._dirty = box if self._dirty is None else self._dirty.union(box)
@@ -712,13 +729,25 @@ def footprint_points(
 ) -> FloatArray:
     """Points (n, 2, map frame) every ``step_m`` over the footprint rectangle at ``pose``
     (``front_m`` ahead of base_link, ``rear_m`` behind, ``half_width_m`` either side)."""
+    return place_lattice(pose, footprint_lattice(front_m, rear_m, half_width_m, step_m))
+
+
+def footprint_lattice(
+    front_m: float, rear_m: float, half_width_m: float, step_m: float
+) -> FloatArray:
+    """``footprint_points``' rectangle in base_link (n, 2): worked out once by a caller
+    that places the same footprint every control step (``place_lattice``)."""
     xs = np.arange(-rear_m, front_m + 1e-9, step_m)
     ys = np.arange(-half_width_m, half_width_m + 1e-9, step_m)
     bx, by = np.meshgrid(xs, ys)
+    return np.column_stack([bx.ravel(), by.ravel()])
+
+
+def place_lattice(pose: tuple[float, float, float], lattice: FloatArray) -> FloatArray:
+    """Base_link points (n, 2) at ``pose``, in the map frame."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    wx = pose[0] + c * bx.ravel() - s * by.ravel()
-    wy = pose[1] + s * bx.ravel() + c * by.ravel()
-    return np.column_stack([wx, wy])
+    bx, by = lattice[:, 0], lattice[:, 1]
+    return np.column_stack([pose[0] + c * bx - s * by, pose[1] + s * bx + c * by])
 
 
 class DrivenFloor:
@@ -799,6 +828,31 @@ def _merge_voxels(xy: FloatArray, weight: FloatArray, stamp_s: FloatArray) -> _V
     return _Voxels(unique, mean, np.minimum(total, VOXEL_MAX_WEIGHT), newest)
 
 
+def _smoothed_ranges(r: FloatArray, valid: BoolArray, half: int, edge_jump_m: float) -> FloatArray:
+    """``scan_end_points``' smoothing of ``r`` (NaN where not ``valid``): the window of
+    ``2 * half + 1`` beams' largest, smallest, sum and count, as running maxima and sums
+    of shifted slices (one pass per window offset; ``nanmax`` and friends over a sliding
+    window view cost three times as much)."""
+    m = len(r) - 2 * half
+    high = np.where(valid, r, -np.inf)
+    low = np.where(valid, r, np.inf)
+    zeroed = np.where(valid, r, 0.0)
+    top, bottom, total = high[:m].copy(), low[:m].copy(), zeroed[:m].copy()
+    count = valid[:m].astype(np.intp)
+    for k in range(1, 2 * half + 1):
+        np.maximum(top, high[k : k + m], out=top)
+        np.minimum(bottom, low[k : k + m], out=bottom)
+        total += zeroed[k : k + m]
+        count += valid[k : k + m]
+    centre = r[half:-half]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = total / count
+        ok = valid[half:-half] & (count > half) & (top - bottom <= edge_jump_m + 0.03 * centre)
+    smoothed = np.full_like(r, np.nan)  # the scan's first and last beams are dropped
+    smoothed[half:-half] = np.where(ok, mean, centre)
+    return smoothed
+
+
 def scan_end_points(
     ranges_m: npt.ArrayLike,
     angles_rad: npt.ArrayLike,
@@ -813,9 +867,10 @@ def scan_end_points(
 
     ``laser_pose`` is the scanner's pose in the map frame, ``angles_rad`` the beam angles in
     the laser frame. Each range is replaced by the mean of the ``smooth_beams`` around it
-    where all of them are valid and within ``edge_jump_m`` (+3 % of the range) of each
-    other: the scanner's ~1 cm noise would otherwise make the *nearest* point, which is
-    what clearance measures, 2 cm too close, and a 0.30 m duct too narrow to turn in.
+    where more than half of them are valid and those lie within ``edge_jump_m`` (+3 % of
+    the range) of each other: the scanner's ~1 cm noise would otherwise make the *nearest*
+    point, which is what clearance measures, 2 cm too close, and a 0.30 m duct too narrow
+    to turn in.
     Edges (jumps), dropouts and the scan's ends keep their raw range.
     """
     r = np.asarray(ranges_m, dtype=np.float64).reshape(-1)
@@ -827,17 +882,7 @@ def scan_end_points(
     r = np.where(valid, r, np.nan)
     half = smooth_beams // 2
     if half > 0 and len(r) > 2 * half:
-        windows = np.lib.stride_tricks.sliding_window_view(r, 2 * half + 1)
-        count = np.isfinite(windows).sum(axis=1)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows
-            spread = np.nanmax(windows, axis=1) - np.nanmin(windows, axis=1)
-            mean = np.nanmean(windows, axis=1)
-            centre = r[half:-half]
-            ok = np.isfinite(centre) & (count > half) & (spread <= edge_jump_m + 0.03 * centre)
-        smoothed = np.full_like(r, np.nan)  # the scan's first and last beams are dropped
-        smoothed[half:-half] = np.where(ok, mean, centre)
-        r = smoothed
+        r = _smoothed_ranges(r, valid, half, edge_jump_m)
     keep = np.isfinite(r)
     x, y, yaw = laser_pose
     theta = yaw + a[keep]
@@ -890,6 +935,7 @@ class LocalCostmap:
         self._tree_points = np.zeros((0, 2))
         self.costmap: Costmap | None = None
         self._revision = 0
+        self._built_hazards = hazards.revision  # the hazard layer the costmap holds
 
     @property
     def point_count(self) -> int:
@@ -897,6 +943,11 @@ class LocalCostmap:
 
     def points(self) -> FloatArray:
         return self._voxels.xy
+
+    @property
+    def hazards_changed(self) -> bool:
+        """Whether a hazard was marked since the costmap was built (it is then stale)."""
+        return self.costmap is not None and self._built_hazards != self.hazards.revision
 
     def clear(self, centre_xy: npt.ArrayLike | None = None, keep_within_m: float = 0.0) -> None:
         """Forget the laser points (the obstacle layer) farther than ``keep_within_m`` from
@@ -996,6 +1047,7 @@ class LocalCostmap:
         cost[occupied] = COST_LETHAL
         half = cfg.local_size_m / 2.0
         self._revision += 1
+        self._built_hazards = self.hazards.revision
         self.costmap = Costmap(
             cost,
             ix0,

@@ -13,7 +13,10 @@ Inputs, any time:
   ``global_update_window_m`` around the robot at most every ``global_update_period_s``,
   the whole grid every ``global_full_refresh_s`` or when ``full=True``, e.g. after a loop
   closure), or a ``MapPatch`` (pasted as is), or a ``Costmap`` (taken as the static layer).
-- ``add_scan(now_s, points_xy, robot_xy)``: one scan's end points in the map frame.
+- ``add_scan(now_s, points_xy, robot_xy)``: one scan's end points in the map frame;
+  ``scan_due(now_s)`` says whether the local costmap wants one yet (it updates at
+  ``local_update_period_s``: the caller skips the scans in between, and the work of
+  turning them into points).
 - ``report_arm(now_s, tip_xy, floor_range_m, bumper_pressed, ceiling_range_m)``: the arm
   sensors at the arm tip. No floor under the tip marks a hole; a floor closer than the
   climb height a bump; a ceiling lower than the body a bar; a closed bumper away from any
@@ -67,9 +70,10 @@ from .costmap import (
     HazardLayer,
     LocalCostmap,
     MapPatch,
-    footprint_points,
+    footprint_lattice,
     nearest_traversable,
     overlay_local,
+    place_lattice,
 )
 from .planner import (
     GridPlanner,
@@ -109,6 +113,9 @@ REVERSE_CHECK_M = 0.25
 WALL_CONTACT_TURN_S = 2.0
 #: After a "blocked" from the follower, replan at most this often.
 BLOCKED_REPLAN_S = 1.0
+#: A scan this much early for the local costmap's update period still counts (a third of
+#: the URG's 10 Hz scan period).
+LOCAL_UPDATE_SLACK_S = 0.03
 
 
 @dataclass(frozen=True)
@@ -165,12 +172,19 @@ class Navigator:
         self._wall_contact_s = -math.inf  # the last bumper contact a wall explained
         self._hazard_revision = self.hazards.revision
         self._new_scan = False
+        self._local_scan_s = -math.inf  # when the local costmap last took a scan
         self._arm = ARM_SWEEP
         self._arm_since_s = -math.inf
         self._map_read_s = -math.inf
         self._map_full_s = -math.inf
         self._dead_end: DeadEndRecovery | None = None
         self._last_now_s = -math.inf
+        # the body's footprint points (base_link), placed at the pose every step: all of
+        # it for the driven floor, half a cell in from the edges for the floor stood on
+        step = 0.5 * cfg.resolution_m
+        front, rear, half = cfg.footprint_front_m, cfg.footprint_rear_m, cfg.footprint_half_width_m
+        self._body_lattice = footprint_lattice(front, rear, half, step)
+        self._floor_lattice = footprint_lattice(front - step, rear - step, half - step, step)
 
     # ------------------------------------------------------------------ inputs
 
@@ -216,6 +230,13 @@ class Navigator:
         self._map_read_s = now_s
         return True
 
+    def scan_due(self, now_s: float) -> bool:
+        """Whether the local costmap takes a new scan at ``now_s``: ``local_update_period_s``
+        after the last one, less ``LOCAL_UPDATE_SLACK_S`` (a scan a little early under
+        timing jitter still counts, or a 5 Hz update would slip to every third scan)."""
+        period_s = self.config.local_update_period_s
+        return now_s - self._local_scan_s >= period_s - LOCAL_UPDATE_SLACK_S
+
     def add_scan(
         self,
         now_s: float,
@@ -232,6 +253,7 @@ class Navigator:
         self.local.add_points(now_s, points_xy, centre, laser_xy)
         self.local.build(centre)
         self._new_scan = True
+        self._local_scan_s = now_s
 
     def move_map_frame(self, correction: tuple[float, float, float]) -> None:
         """A loop closure moved the map, and the robot's pose with it, by ``correction``
@@ -438,7 +460,6 @@ class Navigator:
         map_update: object | None = None,
     ) -> NavOutput:
         """One control cycle (see the module docstring)."""
-        cfg = self.config
         dt_s = (
             0.05
             if not math.isfinite(self._last_now_s)
@@ -450,31 +471,18 @@ class Navigator:
             self.follower.reset_motion()
             return self._output(0.0, 0.0, "pose is not finite: stopped", replanned=False)
         self._pose = pose
-        body = footprint_points(
-            pose,
-            cfg.footprint_front_m,
-            cfg.footprint_rear_m,
-            cfg.footprint_half_width_m,
-            0.5 * cfg.resolution_m,
-        )
+        body = place_lattice(pose, self._body_lattice)
         self.driven.add_points(body)
         self.footprint_floor.add_points(body)
         if local_points_xy is not None:
             self.add_scan(now_s, local_points_xy, pose[:2])
         if map_update is not None:
             self.update_map(map_update, now_s, robot_xy=pose[:2])
+        if self.local.hazards_changed:
+            self.local.build(pose[:2])  # what the arm found is in the follower's grid at once
         # the floor under the body, half a cell in from its edges: free even where the
         # laser never saw it (behind the start pose)
-        inset = 0.5 * cfg.resolution_m
-        self.global_map.mark_floor(
-            footprint_points(
-                pose,
-                cfg.footprint_front_m - inset,
-                cfg.footprint_rear_m - inset,
-                cfg.footprint_half_width_m - inset,
-                0.5 * cfg.resolution_m,
-            )
-        )
+        self.global_map.mark_floor(place_lattice(pose, self._floor_lattice))
 
         if self._dead_end is not None:
             return self._run_dead_end(now_s, pose)

@@ -286,7 +286,7 @@ class MissionTask:
         scan = None
         while (newest := self.inputs.scans.poll()) is not None:
             scan = newest
-        if scan is not None:
+        if scan is not None and nav.scan_due(now_s):
             ranges = np.asarray(scan.ranges_m, dtype=np.float64)
             # smoothed over neighbouring beams: clearance is the distance to the nearest
             # point, and raw 1 cm range noise would make a narrow duct 2-3 cm narrower
