@@ -140,7 +140,10 @@ def bench_controller_alone() -> None:
         t = time.perf_counter()
         follower.compute(pose, (0.08, 0.0), 0.05, costmap)
         times.append(time.perf_counter() - t)
-    print(f"local costmap build (1.2 m grid, 0.30 m duct): {stats_ms(builds)}")
+    print(
+        f"local costmap build ({config.local_grid_size_m:g} m grid, 0.30 m duct): "
+        f"{stats_ms(builds)}"
+    )
     print(f"controller cycle (follow, 0.30 m duct):        {stats_ms(times)}")
 
 

@@ -158,7 +158,7 @@ def test_it_slows_down_between_close_walls() -> None:
 def test_it_turns_to_the_goal_heading_at_the_end() -> None:
     follower = PathFollower(CONFIG)
     follower.set_path(straight_path(0.0, 0.5), goal_yaw=math.pi / 2)
-    pose, commands = drive(follower, duct(0.3), (0.0, 0.0, 0.0), 300)
+    pose, commands = drive(follower, duct_builder(0.3), (0.0, 0.0, 0.0), 300)
     assert commands[-1].mode == "arrived"
     assert abs(pose[2] - math.pi / 2) <= CONFIG.yaw_goal_tolerance_rad
     assert any(c.mode == "align" for c in commands)
@@ -172,7 +172,7 @@ def test_a_goal_heading_that_does_not_fit_blocks_or_is_waived(required: bool) ->
     follower = PathFollower(CONFIG)
     follower.heading_required = required
     follower.set_path(straight_path(0.0, 0.5), goal_yaw=math.pi)
-    pose, commands = drive(follower, duct(0.125), (0.0, 0.0, 0.0), 300)
+    pose, commands = drive(follower, duct_builder(0.125), (0.0, 0.0, 0.0), 300)
     assert abs(pose[0] - 0.5) <= CONFIG.xy_goal_tolerance_m
     assert abs(pose[2]) < 0.3  # never turned round
     if required:

@@ -47,10 +47,13 @@ class NavConfig(BaseModel):
         description="side of the rolling window of laser points kept around the robot",
     )
     local_grid_size_m: float = Field(
-        1.2,
+        0.9,
         ge=0.6,
         le=12.0,
-        description="side of the dense local clearance grid the path follower reads",
+        description=(
+            "side of the dense local clearance grid the path follower reads: its farthest "
+            "look is an escape leg (0.15 m) plus the footprint's reach, under 0.3 m"
+        ),
     )
     local_update_period_s: float = Field(
         0.2,
