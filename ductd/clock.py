@@ -139,6 +139,11 @@ class SimClock:
         #: A new wake-up earlier than this wakes the clock's task (paced: the time it
         #: sleeps towards; a later one is served when it wakes anyway).
         self._wake_before_s = math.inf
+        #: Paced: the timer that serves the next wake-up, and the anchors its due time
+        #: was computed from (a new earlier waiter moves the timer).
+        self._timer: asyncio.TimerHandle | None = None
+        self._wall0_s = 0.0
+        self._sim0_s = 0.0
         self._busy = 0
         self._released = asyncio.Event()
         self._released.set()
@@ -156,7 +161,7 @@ class SimClock:
         future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         heapq.heappush(self._waiters, (t_s, next(self._order), future))
         if t_s < self._wake_before_s:
-            self._new_waiter.set()
+            self._earlier_waiter(t_s)
         await future
 
     def wake_at(self, t_s: float, future: asyncio.Future[None]) -> Callable[[], None]:
@@ -168,8 +173,25 @@ class SimClock:
             return handle.cancel
         heapq.heappush(self._waiters, (t_s, next(self._order), future))
         if t_s < self._wake_before_s:
-            self._new_waiter.set()
+            self._earlier_waiter(t_s)
         return _nothing
+
+    def _earlier_waiter(self, t_s: float) -> None:
+        """A wake-up earlier than the one the timer is set for (or any, without a timer):
+        paced, the timer is moved to its due time (the same anchors; one already past
+        wakes the clock's task to serve it); otherwise the task is woken."""
+        timer = self._timer
+        if timer is None:
+            self._new_waiter.set()
+            return
+        loop = asyncio.get_running_loop()
+        wall_due = self._wall0_s + (t_s - self._sim0_s) / self.time_scale
+        if wall_due <= loop.time():
+            self._new_waiter.set()  # due already: the task serves it (and disarms)
+            return
+        timer.cancel()
+        self._timer = loop.call_at(wall_due, self._on_timer, loop)
+        self._wake_before_s = t_s
 
     @contextlib.contextmanager
     def busy(self) -> Iterator[None]:
@@ -184,43 +206,75 @@ class SimClock:
                 self._released.set()
 
     async def run(self) -> None:
-        """Advance time for ever; cancel the task to stop the clock."""
+        """Advance time for ever; cancel the task to stop the clock.
+
+        Paced, a timer on the event loop does the advancing: when it fires, the
+        wake-ups then due are woken and the timer is set for the next one (moved earlier
+        by a new earlier waiter, ``_earlier_waiter``), so the clock's task does not wake
+        at every instant; it takes over when there is nothing to wait for, while time is
+        held (:meth:`busy`) and in fast-forward.
+        """
         loop = asyncio.get_running_loop()
-        wall0, sim0 = loop.time(), self._now_s
+        self._wall0_s, self._sim0_s = loop.time(), self._now_s
+        try:
+            while True:
+                self._drop_cancelled()
+                if not self._waiters:
+                    self._new_waiter.clear()
+                    await self._new_waiter.wait()
+                    continue
+                if self._busy:
+                    await self._released.wait()
+                    self._wall0_s, self._sim0_s = loop.time(), self._now_s  # resumes here
+                    continue
+                if self.fast_forward:
+                    t_next = self._waiters[0][0]
+                    await self._until_idle()
+                    if self._waiters[0][0] < t_next or self._busy:
+                        continue  # an earlier wake-up appeared, or work is still running
+                    self._advance_to(t_next)
+                    continue
+                if self._serve_paced(loop):
+                    # the timer drives the clock until it hands back (nothing to wait for,
+                    # time held) or a waiter is already due. (Not asyncio.wait_for: on
+                    # Python 3.11 it can swallow the cancellation that stops the clock.)
+                    self._new_waiter.clear()
+                    await self._new_waiter.wait()
+        finally:
+            self._disarm()
+
+    def _serve_paced(self, loop: asyncio.AbstractEventLoop) -> bool:
+        """Wake every wake-up that is due, then set the timer for the next one; False
+        (no timer set) when there is nothing to wait for or time is held."""
+        self._disarm()
         while True:
             self._drop_cancelled()
-            if not self._waiters:
-                self._new_waiter.clear()
-                await self._new_waiter.wait()
-                continue
-            if self._busy:
-                await self._released.wait()
-                wall0, sim0 = loop.time(), self._now_s  # time resumes from here
-                continue
+            if not self._waiters or self._busy:
+                return False
             t_next = self._waiters[0][0]
-            if self.fast_forward:
-                await self._until_idle()
-                if self._waiters[0][0] < t_next or self._busy:
-                    continue  # an earlier wake-up appeared, or work is still running
-            else:
-                wall_due = wall0 + (t_next - sim0) / self.time_scale
-                lag = loop.time() - wall_due
-                if lag > self.MAX_LAG_S:
-                    wall0, sim0 = loop.time(), self._now_s  # re-anchor: slow down, don't burst
-                    wall_due = wall0 + (t_next - sim0) / self.time_scale
-                if wall_due > loop.time():
-                    # Sleep until due or until a new waiter arrives. (Not asyncio.wait_for:
-                    # on Python 3.11 it can swallow the cancellation that stops the clock.)
-                    self._new_waiter.clear()
-                    timer = loop.call_at(wall_due, self._new_waiter.set)
-                    self._wake_before_s = t_next
-                    try:
-                        await self._new_waiter.wait()
-                    finally:
-                        self._wake_before_s = math.inf
-                        timer.cancel()
-                    continue  # woke early for a new waiter, or on time: re-examine the heap
+            wall_due = self._wall0_s + (t_next - self._sim0_s) / self.time_scale
+            lag = loop.time() - wall_due
+            if lag > self.MAX_LAG_S:
+                # re-anchor: slow down, don't burst
+                self._wall0_s, self._sim0_s = loop.time(), self._now_s
+                wall_due = self._wall0_s + (t_next - self._sim0_s) / self.time_scale
+            if wall_due > loop.time():
+                self._timer = loop.call_at(wall_due, self._on_timer, loop)
+                self._wake_before_s = t_next
+                return True
             self._advance_to(t_next)
+
+    def _on_timer(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._timer = None
+        self._wake_before_s = math.inf
+        if not self._serve_paced(loop):
+            self._new_waiter.set()  # the clock's task takes over
+
+    def _disarm(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._wake_before_s = math.inf
 
     def _advance_to(self, t_s: float) -> None:
         limit_s = max(self._now_s, t_s) + self.COALESCE_S

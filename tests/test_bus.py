@@ -204,3 +204,50 @@ def test_polled_subscription_keeps_the_newest_and_refuses_bad_payloads(
             assert commands.poll() is None
 
     asyncio.run(main())
+
+
+def test_own_messages_reach_own_subscribers_once_as_a_remote_session_sees_them(
+    zenoh_endpoint: str,
+) -> None:
+    """A bus's own puts go to its callback subscribers directly (not through Zenoh): each
+    once, in order, with the key and encoding another session's subscription sees; a
+    subscription made after the publisher gets the puts from then on; polled ones still
+    get them through Zenoh."""
+
+    async def main() -> None:
+        async with (
+            open_bus(endpoint_config(zenoh_endpoint), "r1") as daemon,
+            open_bus(endpoint_config(zenoh_endpoint, listen=False), "r1") as tool,
+        ):
+            raw = daemon.subscribe_raw("duct/r1/**", depth=64)
+            remote_raw = tool.subscribe_raw("duct/r1/**", depth=64)
+            other_robot = daemon.subscribe_raw("duct/r2/**", depth=64)
+            encoders = daemon.publisher(topics.ENCODERS)
+            typed = daemon.subscribe(topics.ENCODERS, depth=64)  # after the publisher
+            polled = daemon.subscribe_polled(topics.ENCODERS, depth=64)
+            await asyncio.sleep(0.3)
+            samples = [EncoderSample(i / 50, i, -i, 10 * i, -10 * i) for i in range(5)]
+            for sample in samples:
+                encoders.put(sample)
+            command = VelocityCommand(v_m_s=0.01, w_rad_s=0.0)
+            daemon.publisher(topics.CMD_VEL).put(command)
+            assert [await typed.recv() for _ in samples] == samples
+            assert typed.poll() is None  # once each: not again through Zenoh
+            assert [polled.poll() for _ in samples] == samples
+            mine = [raw.get_nowait() for _ in range(6)]
+            assert raw.get_nowait() is None and other_robot.get_nowait() is None
+            await asyncio.sleep(0.3)
+            theirs = [remote_raw.get_nowait() for _ in range(6)]
+            assert mine == theirs
+            assert [s.key for s in mine if s is not None] == ["duct/r1/encoders"] * 5 + [
+                "duct/r1/cmd/vel"
+            ]
+            assert mine[-1] is not None and mine[-1].encoding == topics.CMD_VEL.codec.encoding
+            # what another session publishes still arrives, once
+            tool.publisher(topics.ENCODERS).put(samples[0])
+            assert await asyncio.wait_for(typed.recv(), 5.0) == samples[0]
+            assert (await raw.get()).key == "duct/r1/encoders"
+            await asyncio.sleep(0.2)
+            assert typed.poll() is None and raw.get_nowait() is None
+
+    asyncio.run(main())

@@ -255,3 +255,50 @@ def test_a_fixed_direction_is_never_moved_by_a_pose_update() -> None:
     assert pinned.odom_pose == pytest.approx(odom_before)  # the jump went into map -> odom
     with pytest.raises(ValueError, match="finite"):
         pinned.update_pose(z, r, fixed=np.array([[math.nan], [0.0], [0.0]]))
+
+
+def test_stacked_covariance_products_equal_one_matrix_at_a_time() -> None:
+    """predict and the gyro update move the map and odom covariances in one stacked
+    product each: the values are exactly those of filterpy's predict and of the Joseph
+    update done on each matrix alone (the formulas as first written, here)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from ductd.fusion.ekf import H_GYRO, STATE_DIM
+
+    ekf = PoseEkf(FusionConfig(), wheel_base_m=0.14)
+    rng = np.random.default_rng(5)
+    for step in range(400):
+        kf = ekf.filter
+        p_before, odom_before, x_before = kf.P.copy(), ekf._p_odom.copy(), kf.x.copy()
+        dl, dr = (float(v) for v in rng.normal(0.002, 0.001, 2))
+        ekf.predict(0.02 + 0.01 * rng.random(), dl, dr, slipping=step % 7 == 0)
+        # filterpy's own predict from the same state, F and Q
+        reference = ExtendedKalmanFilter(dim_x=STATE_DIM, dim_z=1)
+        reference.x, reference.P, reference.F, reference.Q = x_before, p_before, kf.F, kf.Q
+        reference.predict_x = lambda u: None  # (the state moved as before: compared below)
+        reference.predict()
+        assert np.array_equal(kf.P_prior, reference.P)
+        assert np.array_equal(kf.P, 0.5 * (reference.P + reference.P.T))
+        odom = kf.F @ odom_before @ kf.F.T + kf.Q
+        assert np.array_equal(ekf._p_odom, 0.5 * (odom + odom.T))
+        # the gyro update, each covariance alone
+        p_before, odom_before, x_before = kf.P.copy(), ekf._p_odom.copy(), kf.x.copy()
+        var = 1e-4 * (1.0 + rng.random())
+        omega = float(x_before[4, 0] + x_before[5, 0] + rng.normal(0.0, 0.005))
+        result = ekf.update_gyro(omega, var)
+        if not result.accepted:
+            continue
+
+        def joseph(p: np.ndarray, var: float) -> tuple[np.ndarray, np.ndarray]:
+            pht = p @ H_GYRO.T
+            k = pht / (float((H_GYRO @ pht)[0, 0]) + var)
+            i_kh = np.eye(STATE_DIM) - k @ H_GYRO
+            out = i_kh @ p @ i_kh.T + (var * k) @ k.T
+            return 0.5 * (out + out.T), k
+
+        p_new, k = joseph(p_before, var)
+        assert np.array_equal(kf.P, p_new) and np.array_equal(kf.K, k)
+        assert np.array_equal(ekf._p_odom, joseph(odom_before, var)[0])
+        x_new = x_before + k * float(result.innovation[0, 0])
+        x_new[2, 0] = (x_new[2, 0] + math.pi) % (2.0 * math.pi) - math.pi
+        assert np.array_equal(kf.x, x_new)

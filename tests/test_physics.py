@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from drivers.sim.config import SimConfig, SlipSpec
 from drivers.sim.geometry import WorldGeometry
-from drivers.sim.physics import SimWorld
+from drivers.sim.physics import Pose2D, SimWorld
 from drivers.sim.world import Bar, Bump, StartPose, World, load_world
 from drivers.spec import RobotSpec
 
@@ -242,3 +242,67 @@ def test_the_body_never_enters_a_wall_whatever_the_commands(
         while sim.time_s < end_s:
             sim.step(0.01)
             assert interior.contains(_body_polygon(sim))
+
+
+# -- the floor and ceiling answers kept between readings ------------------------------------
+
+
+def _floor_as_first_written(sim: SimWorld, x: float, y: float) -> float | None:
+    if sim.geometry.is_hole(x, y):
+        return None
+    height_m = sim.robot.arm.floor_sensor_height_m
+    under_m = [
+        h for poly, h in sim.geometry.bumps if h < height_m and shapely.contains_xy(poly, x, y)
+    ]
+    return height_m - max(under_m, default=0.0)
+
+
+def _ceiling_as_first_written(sim: SimWorld, x: float, y: float) -> float | None:
+    from drivers.sim.physics import CEILING_BEAM_RADIUS_M
+    from drivers.sim.raycast import point_segment_distances
+
+    sensor_m = sim.robot.arm.ceiling_sensor_height_m
+    ceiling_m = float(sim.geometry.ceiling_height_at(x, y))
+    if math.isnan(ceiling_m):
+        return None
+    geometry = sim.geometry
+    if len(geometry.bars):
+        near = point_segment_distances(np.array([x]), np.array([y]), geometry.bars)[0]
+        above = (near <= CEILING_BEAM_RADIUS_M) & (geometry.bar_bottoms_m > sensor_m)
+        if above.any():
+            ceiling_m = min(ceiling_m, float(geometry.bar_bottoms_m[above].min()))
+    return ceiling_m - sensor_m
+
+
+@pytest.mark.parametrize(
+    "name", ["crossroad", "hazard_bar", "hazard_bump", "hazard_hole", "t_junction"]
+)
+def test_floor_and_ceiling_answers_kept_between_readings_are_the_exact_ones(name: str) -> None:
+    """A random walk of the arm tip over the world (small steps, as the arm sweeps and the
+    robot drives, and jumps): every reading equals the one worked out from scratch."""
+    sim = make_sim(name)
+    rng = np.random.default_rng(len(name))
+    xmin, ymin, xmax, ymax = sim.geometry.bounds
+    # start near every hazard edge too: the answers change there
+    starts = [(float(rng.uniform(xmin, xmax)), float(rng.uniform(ymin, ymax))) for _ in range(6)]
+    for polygon in [*sim.geometry.holes, *(p for p, _ in sim.geometry.bumps)]:
+        starts += [tuple(c) for c in np.asarray(polygon.exterior.coords)[:4]]
+    for row in sim.geometry.bars:
+        starts.append((float(row[0]), float(row[1])))
+    checked = 0
+    for x0, y0 in starts:
+        pose = (x0, y0, float(rng.uniform(-math.pi, math.pi)))
+        for _ in range(150):
+            step = rng.normal(0.0, 0.004, 2) if rng.random() > 0.02 else rng.normal(0.0, 0.3, 2)
+            pose = (
+                pose[0] + float(step[0]),
+                pose[1] + float(step[1]),
+                pose[2] + rng.normal(0, 0.05),
+            )
+            sim.pose = Pose2D(*pose)
+            sim.arm_angle_rad = float(rng.uniform(-math.pi / 2, math.pi / 2))
+            x, y = sim.arm_tip_xy()
+            assert sim.floor_range_m() == _floor_as_first_written(sim, x, y)
+            assert sim.ceiling_range_m() == _ceiling_as_first_written(sim, x, y)
+            checked += 1
+    assert checked >= 900

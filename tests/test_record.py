@@ -389,3 +389,63 @@ def test_record_info_names_a_bad_path(tmp_path: Path, capsys: pytest.CaptureFixt
     (tmp_path / "x.mcap").write_bytes(b"PK\x03\x04 a zip, not a recording")
     assert ductctl(["record", "info", str(tmp_path / "x.mcap")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+# -- the message appender: the mcap writer's own add_message, byte for byte -----------------
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_message_appender_writes_the_bytes_add_message_writes(chunk_size: int) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    from ductd.record.writer import MessageAppender
+
+    rng = random.Random(chunk_size)
+    messages = [
+        (rng.randrange(3), rng.randrange(0, 10**12), rng.randbytes(rng.randrange(0, 3000)))
+        for _ in range(600)
+    ]
+    messages += [(1, 5, b""), (0, 0, b"x")]  # an empty payload, time zero out of order
+
+    def written(fast: bool) -> bytes:
+        out = io.BytesIO()
+        writer = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer.start(library="test")
+        schema = writer.register_schema("s", "jsonschema", b"{}")
+        channels = [writer.register_channel(f"/c{i}", "json", schema) for i in range(3)]
+        appender = MessageAppender(writer)
+        assert appender.fast
+        for i, (channel, t, data) in enumerate(messages):
+            if i == 300:
+                writer.flush()  # the chunk in progress closes mid-way
+            if fast:
+                appender.add(channels[channel], t, data)
+            else:
+                writer.add_message(channels[channel], t, data, t)
+        writer.finish()
+        return out.getvalue()
+
+    fast = written(True)
+    assert fast == written(False)
+    reader = make_reader(io.BytesIO(fast))
+    got = [
+        (m.channel_id, m.log_time, m.data) for _, _, m in reader.iter_messages(log_time_order=False)
+    ]
+    assert len(got) == len(messages)
+
+
+def test_message_appender_falls_back_without_chunks() -> None:
+    from mcap.writer import Writer
+
+    from ductd.record.writer import MessageAppender
+
+    out = io.BytesIO()
+    writer = Writer(out, use_chunking=False)
+    writer.start(library="test")
+    channel = writer.register_channel("/c", "json", 0)
+    appender = MessageAppender(writer)
+    assert not appender.fast
+    appender.add(channel, 7, b"{}")
+    writer.finish()
+    ((_, _, message),) = list(make_reader(io.BytesIO(out.getvalue())).iter_messages())
+    assert (message.log_time, message.publish_time, message.data) == (7, 7, b"{}")

@@ -101,6 +101,57 @@ def test_laser_scan_view() -> None:
     assert np.all(intensities[~gaps] == 1.0)
 
 
+def _laser_scan_formatted_in_python(
+    scan: LaserScan, laser_pose: tuple[float, float, float]
+) -> bytes:
+    """The scan view as it was first written: every range formatted by Python."""
+    ranges = np.asarray(scan.ranges_m, dtype=np.float64)
+    valid = np.isfinite(ranges)
+    n = int(ranges.size)
+    head = {
+        "timestamp": fx.timestamp(scan.stamp_s),
+        "frame_id": fx.FRAME_BASE,
+        "pose": fx.pose_2d(*laser_pose),
+        "start_angle": scan.angle_min_rad,
+        "end_angle": scan.angle_min_rad + max(n - 1, 0) * scan.angle_increment_rad,
+    }
+    mm = np.rint(np.where(valid, ranges, 0.0) * 1000.0).astype(np.int64).tolist()
+    ranges_json = "e-3,".join(map(str, mm)) + "e-3" if mm else ""
+    intensities_json = ",".join("1" if v else "0" for v in valid.tolist())
+    return (
+        fx.encode(head)[:-1]
+        + f',"ranges":[{ranges_json}],"intensities":[{intensities_json}]}}'.encode()
+    )
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_laser_scan_view_is_the_bytes_python_formatting_gives(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = [0, 1, 2, 682][seed % 4] if seed < 8 else int(rng.integers(0, 900))
+    top = [5.6, 0.012, 9.9995, 12.0, 1e9][seed % 5]  # beyond 9.999 m: the plain way
+    ranges = rng.uniform(-0.01 if seed % 7 == 0 else 0.0, top, n)
+    ranges[rng.random(n) < 0.2] = np.nan
+    ranges[rng.random(n) < 0.05] = np.inf
+    ranges[rng.random(n) < 0.05] = 0.0
+    scan = LaserScan(
+        float(rng.uniform(0, 100)), -2.09, 0.0061, 0.02, 5.6, ranges.astype(np.float32)
+    )
+    pose = (0.05, 0.01, 0.1)
+    assert fx.laser_scan(scan, pose) == _laser_scan_formatted_in_python(scan, pose)
+
+
+def test_millimetre_and_flag_lists_match_python_joins() -> None:
+    values = np.array([0, 9, 10, 99, 100, 999, 1000, 9999], dtype=np.int64)
+    assert fx.millimetres_json(values) == ("e-3,".join(map(str, values.tolist())) + "e-3").encode()
+    big = np.array([10_000, 123_456_789_012_345, 0], dtype=np.int64)
+    assert fx.millimetres_json(big) == b"10000e-3,123456789012345e-3,0e-3"
+    assert fx.millimetres_json(np.array([-1, 5], dtype=np.int64)) == b"-1e-3,5e-3"
+    assert fx.millimetres_json(np.zeros(0, dtype=np.int64)) == b""
+    flags = np.array([True, False, False, True])
+    assert fx.flags_json(flags) == b"1,0,0,1"
+    assert fx.flags_json(np.zeros(0, dtype=bool)) == b""
+
+
 def test_grid_view_keeps_the_cells_and_their_place() -> None:
     cells = np.full((3, 5), -1, np.int8)
     cells[0, :] = 0

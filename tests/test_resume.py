@@ -665,3 +665,57 @@ def test_a_killed_mission_resumes_in_its_map_frame(short_tmp: Path, zenoh_endpoi
         f"{report['path_length_m']:.2f} m driven after the restart, {walls_kept:.1%} of the "
         "walls kept in the final map"
     )
+
+
+# -- sim-state.json rewritten in place ---------------------------------------------------
+
+
+def test_sim_state_file_is_one_padded_record_rewritten_in_place(tmp_path: Path) -> None:
+    from ductd.mission.simresume import (
+        PAGE_BYTES,
+        RECORD_BYTES,
+        SIM_STATE_FORMAT,
+        SIM_STATE_VERSION,
+        StateFile,
+        read_sim_state,
+    )
+
+    path = tmp_path / "sim-state.json"
+
+    def state(t_s: float, x: float, name: str = "w") -> dict[str, Any]:
+        return {
+            "format": SIM_STATE_FORMAT,
+            "version": SIM_STATE_VERSION,
+            "world": name,
+            "t_s": t_s,
+            "pose_in_map": [x, -x / 3, 0.1],
+            "pose_in_world": [1.0, 2.0, 3.0],
+            "fallen": False,
+        }
+
+    writer = StateFile(path)
+    try:
+        long_state = state(1234.56789, -1.2345678901234567)
+        writer.write(json.dumps(long_state).encode())
+        inode = path.stat().st_ino
+        assert json.loads(path.read_text()) == long_state
+        short_state = state(0.2, 1.0)  # shorter: no stale bytes of the longer one remain
+        writer.write(json.dumps(short_state).encode())
+        assert json.loads(path.read_text()) == short_state
+        assert path.stat().st_size == RECORD_BYTES and path.stat().st_ino == inode  # in place
+        assert read_sim_state(tmp_path, "w") == (1.0, -1 / 3, 0.1)
+        assert not [p for p in tmp_path.iterdir() if p != path]  # no temporary file left
+        # a state that outgrows the record is written atomically again, larger
+        big = state(3.0, 2.0, name="w" * (RECORD_BYTES + 10))
+        writer.write(json.dumps(big).encode())
+        assert json.loads(path.read_text()) == big and path.stat().st_ino != inode
+        assert RECORD_BYTES < path.stat().st_size <= PAGE_BYTES
+        writer.write(json.dumps(short_state).encode())
+        assert json.loads(path.read_text()) == short_state
+        huge = state(4.0, 3.0, name="w" * (2 * PAGE_BYTES))  # beyond a page: always atomic
+        writer.write(json.dumps(huge).encode())
+        writer.write(json.dumps(huge).encode())
+        assert json.loads(path.read_text()) == huge
+    finally:
+        writer.close()
+    writer.close()  # (twice is harmless)

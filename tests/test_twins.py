@@ -498,3 +498,34 @@ def test_make_sim_devices_is_complete_and_reproducible() -> None:
 
     a, b = first_scan(), first_scan()
     assert same_values(a, b)
+
+
+def test_normal_pool_gives_what_scalar_normal_calls_give() -> None:
+    from drivers.sim.draws import NormalPool
+
+    scalar, pooled = np.random.default_rng([3, 9]), np.random.default_rng([3, 9])
+    pool = NormalPool(pooled, block=64)  # several blocks
+    stds = [0.002, 0.005, 1.0, 0.0]
+    expected = [float(scalar.normal(0.0, stds[i % 4])) for i in range(1000)]
+    assert [pool.normal(0.0, stds[i % 4]) for i in range(1000)] == expected
+    assert pool.normal(0.25, 0.5) == float(scalar.normal(0.25, 0.5))
+
+
+def test_floor_and_ceiling_noise_is_the_generator_s_own_normal_sequence() -> None:
+    """The twins' noise from a pool: the values numpy's scalar normal() gave before."""
+    sim = SimConfig()
+    simworld, clock = make_world(sim=sim)
+    floor = SimFloorSensor(simworld, clock, rng=np.random.default_rng([1, 2]))
+    ceiling = SimCeilingSensor(simworld, clock, rng=np.random.default_rng([1, 3]))
+    floor_rng, ceiling_rng = np.random.default_rng([1, 2]), np.random.default_rng([1, 3])
+    floor_rng.spawn(1), ceiling_rng.spawn(1)  # as the twins' fault injectors do
+    true_floor, true_ceiling = simworld.floor_range_m(), simworld.ceiling_range_m()
+    assert true_floor is not None and true_ceiling is not None
+    for i in range(1500):
+        got = floor._measure(i / 50).range_m
+        want = true_floor + float(floor_rng.normal(0.0, sim.noise.floor_std_m))
+        assert got == min(max(round(want, 3), 0.0), 0.255)
+        if i % 2:
+            raw = ceiling._measure(i / 50)
+            want = true_ceiling + float(ceiling_rng.normal(0.0, sim.noise.ceiling_std_m))
+            assert raw.range_m == (want if 0.04 <= want <= 0.30 else None)

@@ -18,15 +18,26 @@ HEIGHT_PX = 60
 SEAM_SPACING_M = 0.5  # duct sections are joined by a seam every half metre
 
 
+def _frame_edge() -> npt.NDArray[np.float64]:
+    """0 at the frame's centre, 1 at its border (the same for every frame)."""
+    rows = np.abs(np.arange(HEIGHT_PX) - HEIGHT_PX / 2.0)[:, None] / (HEIGHT_PX / 2.0)
+    cols = np.abs(np.arange(WIDTH_PX) - WIDTH_PX / 2.0)[None, :] / (WIDTH_PX / 2.0)
+    edge: npt.NDArray[np.float64] = np.maximum(rows, cols)
+    edge.setflags(write=False)
+    return edge
+
+
+_EDGE = _frame_edge()
+_WALLS = 60.0 + 150.0 * _EDGE  # the lit walls, brighter towards the border
+_WALLS.setflags(write=False)
+
+
 def duct_view(
     range_ahead_m: float, travelled_m: float, rng: np.random.Generator
 ) -> npt.NDArray[np.uint8]:
     """A grey picture of a duct: lit walls around a dark opening whose size grows as the
     wall ahead gets closer, with seams sliding by as the robot travels."""
-    rows = np.abs(np.arange(HEIGHT_PX) - HEIGHT_PX / 2.0)[:, None] / (HEIGHT_PX / 2.0)
-    cols = np.abs(np.arange(WIDTH_PX) - WIDTH_PX / 2.0)[None, :] / (WIDTH_PX / 2.0)
-    edge = np.maximum(rows, cols)  # 0 at the centre, 1 at the frame's border
-    walls = 60.0 + 150.0 * edge
+    edge, walls = _EDGE, _WALLS
     seam_phase = (travelled_m / SEAM_SPACING_M) % 1.0
     walls = np.where(np.abs(edge - seam_phase) < 0.03, 40.0, walls)
     opening = min(0.08 / max(range_ahead_m, 0.05), 0.95)  # relative size of the far end

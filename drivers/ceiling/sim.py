@@ -7,6 +7,7 @@ import numpy as np
 from drivers.base import Clock
 from drivers.ceiling import CeilingRange, CeilingSensor
 from drivers.sim.config import FaultSpec, NoiseSpec
+from drivers.sim.draws import NormalPool
 from drivers.sim.faults import FaultInjector, SampleStream, device_rng
 from drivers.sim.physics import SimWorld
 
@@ -51,6 +52,8 @@ class SimCeilingSensor(CeilingSensor):
         self._world = world
         self._noise = noise or world.sim.noise
         self._rng = rng if rng is not None else device_rng(world.sim.seed, self.name)
+        # the noise: only it draws from this generator (the injector has a spawned one)
+        self._noise_draws = NormalPool(self._rng)
         injector = FaultInjector(
             faults or world.sim.faults.ceiling, self._rng.spawn(1)[0], self.name
         )
@@ -74,7 +77,7 @@ class SimCeilingSensor(CeilingSensor):
         true_m = self._world.ceiling_range_m()
         if true_m is None:
             return CeilingRange(stamp_s, None, 0.0)
-        measured_m = true_m + float(self._rng.normal(0.0, self._noise.ceiling_std_m))
+        measured_m = true_m + self._noise_draws.normal(0.0, self._noise.ceiling_std_m)
         return CeilingRange(
             stamp_s, measured_m if in_valid_band(measured_m) else None, sharp_voltage_v(measured_m)
         )

@@ -7,6 +7,7 @@ import numpy as np
 from drivers.base import Clock
 from drivers.floor import FloorRange, FloorSensor
 from drivers.sim.config import FaultSpec, NoiseSpec
+from drivers.sim.draws import NormalPool
 from drivers.sim.faults import FaultInjector, SampleStream, device_rng
 from drivers.sim.physics import SimWorld
 
@@ -30,6 +31,8 @@ class SimFloorSensor(FloorSensor):
         self._world = world
         self._noise = noise or world.sim.noise
         self._rng = rng if rng is not None else device_rng(world.sim.seed, self.name)
+        # the noise: only it draws from this generator (the injector has a spawned one)
+        self._noise_draws = NormalPool(self._rng)
         injector = FaultInjector(faults or world.sim.faults.floor, self._rng.spawn(1)[0], self.name)
         self._stream = SampleStream(
             self.name, clock, world.robot.rates.floor_hz, injector, self._measure, self._garbage
@@ -51,7 +54,7 @@ class SimFloorSensor(FloorSensor):
         true_m = self._world.floor_range_m()
         if true_m is None:
             return FloorRange(stamp_s, None, STATUS_NO_CONVERGENCE)
-        measured_m = true_m + float(self._rng.normal(0.0, self._noise.floor_std_m))
+        measured_m = true_m + self._noise_draws.normal(0.0, self._noise.floor_std_m)
         measured_m = min(max(round(measured_m, 3), 0.0), MAX_RANGE_M)
         return FloorRange(stamp_s, measured_m, STATUS_VALID)
 

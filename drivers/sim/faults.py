@@ -154,6 +154,8 @@ class SampleStream(Generic[SampleT]):
 
     async def next(self) -> SampleT:
         """Wait for and return the next delivered sample."""
+        if not self.faults.enabled:
+            return await self._next_on_time()
         while True:
             self.require_open()
             await self.pacer.wait()
@@ -174,3 +176,16 @@ class SampleStream(Generic[SampleT]):
                 await self.clock.sleep(fault.delay_s)
                 sample = restamped(sample, self.clock.now())
             return self.faults.values(sample, self._garbage)
+
+    async def _next_on_time(self) -> SampleT:
+        """:meth:`next` without faults (every probability zero, the usual case): the same
+        steps with the fault draws, which would all say "none", left out."""
+        while True:
+            self.require_open()
+            await self.pacer.wait()
+            self.require_open()
+            now_s = self.clock.now()
+            if self._last_stamp_s is not None and now_s <= self._last_stamp_s:
+                continue  # never twice in one simulated instant (see ``next``)
+            self._last_stamp_s = now_s
+            return self._measure(now_s)

@@ -164,6 +164,49 @@ class NearbyRows:
         return self._rows
 
 
+#: A cached sensor answer is reused only while the point is this much inside the disc
+#: where it provably holds (the distances are floats; the point tests are exact).
+_CACHE_MARGIN_M = 1e-9
+
+
+class _PointAnswer:
+    """A sensor's answer at a point, reused while the point stays where it cannot change.
+
+    The answer depends on the point only through which side of some edges it lies on
+    (inside or outside polygons, strictly) and through distances to a few segments
+    compared with a threshold: after an exact evaluation the clearance (the distance to
+    the nearest edge, capped at ``horizon_m``, and the margin of each such comparison) is
+    kept, and while the point stays within it the same answer is returned. The same
+    value as evaluating again, for less: the tip moves a few millimetres per reading.
+    """
+
+    def __init__(self, edges: FloatArray, horizon_m: float = NEARBY_LOOKUP_M / 2) -> None:
+        self.edges = np.ascontiguousarray(edges, dtype=np.float64).reshape(-1, 4)
+        self.horizon_m = horizon_m
+        self._nearby = (
+            NearbyRows(SegmentIndex(self.edges), NEARBY_LOOKUP_M) if len(self.edges) else None
+        )
+        self._xy = (math.inf, math.inf)
+        self._radius_m = -math.inf
+        self.value: float | None = None
+
+    def holds_at(self, x: float, y: float) -> bool:
+        cx, cy = self._xy
+        return math.hypot(x - cx, y - cy) < self._radius_m
+
+    def store(self, x: float, y: float, value: float | None, margin_m: float = math.inf) -> None:
+        """Keep ``value``, exact at ``(x, y)``; ``margin_m`` bounds it further."""
+        clearance_m = min(self.horizon_m, margin_m)
+        if self._nearby is not None:
+            rows = self._nearby.near(x, y, self.horizon_m)
+            if rows.size:
+                distances = point_segment_distances(np.array([x]), np.array([y]), self.edges[rows])
+                clearance_m = min(clearance_m, float(distances.min()))
+        self._xy = (x, y)
+        self._radius_m = clearance_m - _CACHE_MARGIN_M
+        self.value = value
+
+
 class _Obstacles:
     """What stops the body, as one segment array with a kind and a description per row."""
 
@@ -238,6 +281,7 @@ class SimWorld:
         self._tip_clearance_m = 0.0
         self._hole_edges = boundary_segments(shapely.union_all(geometry.holes))
         self._nearby_holes = NearbyRows(SegmentIndex(self._hole_edges), NEARBY_LOOKUP_M)
+        self._setup_arm_sensors(geometry, robot)
         self._laser_segments = geometry.laser_segments(robot.laser.height_m)
         self._laser_index = geometry.laser_index(robot.laser.height_m)
         laser = robot.laser
@@ -257,6 +301,22 @@ class SimWorld:
         self._support_xy = np.array(support, dtype=np.float64)
         corners = np.array([(x, y) for x in self._box[:2] for y in self._box[2:]], dtype=np.float64)
         self._reach_m = float(np.hypot(*np.vstack([corners, self._support_xy]).T).max())
+
+    def _setup_arm_sensors(self, geometry: WorldGeometry, robot: RobotSpec) -> None:
+        """What the floor and ceiling sensors' answers change across (``_PointAnswer``)."""
+        floor_height_m = robot.arm.floor_sensor_height_m
+        self._low_bumps = [(poly, h) for poly, h in geometry.bumps if h < floor_height_m]
+        floor_edges = [boundary_segments(poly) for poly, _ in self._low_bumps]
+        if geometry.holes:
+            floor_edges.append(boundary_segments(shapely.union_all(geometry.holes)))
+        self._floor_answer = _PointAnswer(np.vstack([np.zeros((0, 4)), *floor_edges]))
+        # ceiling: inside which ducts (and, with boxes, the interior), and which bars above
+        ceiling_edges = [boundary_segments(poly) for poly in geometry.duct_polygons]
+        if geometry.boxes:
+            ceiling_edges.append(geometry.walls)
+        self._ceiling_answer = _PointAnswer(np.vstack([np.zeros((0, 4)), *ceiling_edges]))
+        sensor_m = robot.arm.ceiling_sensor_height_m
+        self._bars_above = geometry.bar_bottoms_m > sensor_m
 
     # ------------------------------------------------------------------ commands
 
@@ -296,16 +356,17 @@ class SimWorld:
         tau_s = self.sim.motor_time_constant_s
         gain = 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-dt_s / tau_s)
         radius_m = self.robot.drive.wheel_radius_m
-        speeds = []
-        angles = []
-        for speed, command, angle in zip(
-            self.wheel_speed_m_s, self.wheel_command_m_s, self.wheel_angle_rad, strict=True
-        ):
-            new_speed = speed + gain * (command - speed)
-            speeds.append(new_speed)
-            angles.append(angle + new_speed / radius_m * dt_s)  # the speed the body uses
-        self.wheel_speed_m_s = (speeds[0], speeds[1])
-        self.wheel_angle_rad = (angles[0], angles[1])
+        left, right = self.wheel_speed_m_s
+        command_left, command_right = self.wheel_command_m_s
+        angle_left, angle_right = self.wheel_angle_rad
+        left = left + gain * (command_left - left)
+        right = right + gain * (command_right - right)
+        self.wheel_speed_m_s = (left, right)
+        # the speed the body uses turns the wheel
+        self.wheel_angle_rad = (
+            angle_left + left / radius_m * dt_s,
+            angle_right + right / radius_m * dt_s,
+        )
 
     def _step_arm(self, dt_s: float) -> None:
         max_move = self.robot.arm.servo_rate_rad_s * dt_s
@@ -509,30 +570,58 @@ class SimWorld:
         )
 
     def floor_range_m(self) -> float | None:
-        """Floor sensor to the floor (or a low bump) below the tip; None over a hole."""
+        """Floor sensor to the floor (or a low bump) below the tip; None over a hole.
+
+        The answer changes only across a hole's or a low bump's edge: it is kept while
+        the tip stays nearer to where it was worked out than to any such edge."""
         x, y = self.arm_tip_xy()
+        answer = self._floor_answer
+        if answer.holds_at(x, y):
+            return answer.value
+        value = self._floor_range_at(x, y)
+        answer.store(x, y, value)
+        return value
+
+    def _floor_range_at(self, x: float, y: float) -> float | None:
         if self.geometry.is_hole(x, y):
             return None
         height_m = self.robot.arm.floor_sensor_height_m
-        under_m = [
-            h for poly, h in self.geometry.bumps if h < height_m and shapely.contains_xy(poly, x, y)
-        ]
+        under_m = [h for poly, h in self._low_bumps if shapely.contains_xy(poly, x, y)]
         return height_m - max(under_m, default=0.0)
 
     def ceiling_range_m(self) -> float | None:
-        """Ceiling sensor up to the ceiling, or to a bar above the tip; None outside."""
+        """Ceiling sensor up to the ceiling, or to a bar above the tip; None outside.
+
+        The answer changes only across a duct's edge (a box's, with boxes) or where a
+        bar above comes within the beam's radius: it is kept while the tip stays nearer
+        to where it was worked out than to any of those."""
         x, y = self.arm_tip_xy()
+        answer = self._ceiling_answer
+        if answer.holds_at(x, y):
+            return answer.value
+        value, margin_m = self._ceiling_range_at(x, y)
+        answer.store(x, y, value, margin_m)
+        return value
+
+    def _ceiling_range_at(self, x: float, y: float) -> tuple[float | None, float]:
+        """The ceiling range at a tip position, and how far the nearest bar above is from
+        entering or leaving the beam (inf without bars)."""
         sensor_m = self.robot.arm.ceiling_sensor_height_m
-        ceiling_m = float(self.geometry.ceiling_height_at(x, y))
-        if math.isnan(ceiling_m):
-            return None
         geometry = self.geometry
+        margin_m = math.inf
+        near = None
         if len(geometry.bars):
             near = point_segment_distances(np.array([x]), np.array([y]), geometry.bars)[0]
-            above = (near <= CEILING_BEAM_RADIUS_M) & (geometry.bar_bottoms_m > sensor_m)
+            if self._bars_above.any():
+                margin_m = float(np.abs(near[self._bars_above] - CEILING_BEAM_RADIUS_M).min())
+        ceiling_m = float(geometry.ceiling_height_at(x, y))
+        if math.isnan(ceiling_m):
+            return None, margin_m
+        if near is not None:
+            above = (near <= CEILING_BEAM_RADIUS_M) & self._bars_above
             if above.any():
                 ceiling_m = min(ceiling_m, float(geometry.bar_bottoms_m[above].min()))
-        return ceiling_m - sensor_m
+        return ceiling_m - sensor_m, margin_m
 
     def bumper_pressed(self) -> bool:
         """Whether the arm's contact switches close: tip at an obstacle, or body blocked.

@@ -2,8 +2,14 @@
 
 - Every sample is handed from Zenoh's callback to the event loop with
   ``call_soon_threadsafe`` (or ``call_soon`` when the callback already runs on the loop's
-  thread, which is the case for a put in the same session), into a bounded queue that
-  drops the oldest sample. Nothing ever blocks Zenoh's threads or the loop.
+  thread), into a bounded queue that drops the oldest sample. Nothing ever blocks
+  Zenoh's threads or the loop.
+- A message this bus's own publishers put reaches this bus's (callback) subscribers
+  directly: the publisher hands the payload bytes to every matching subscription's queue
+  within ``put``, as Zenoh's local delivery did, without a Zenoh sample, a callback and
+  three copies per message and subscriber (the daemon's ~300 messages a second all reach
+  the recorder). Those subscribers take from Zenoh only what other sessions publish
+  (``Locality.REMOTE``); polled subscriptions still get everything from Zenoh.
 - Payloads are decoded on the loop when read; a payload that does not decode is logged,
   counted per topic and skipped.
 - The session is closed on exit, with every subscriber, queryable and token undeclared
@@ -64,11 +70,40 @@ def endpoint_config(endpoint: str, *, listen: bool = True) -> zenoh.Config:
     return config
 
 
-@dataclass
+@dataclass(slots=True)
 class RawSample:
     key: str
     encoding: str
     payload: bytes
+
+
+#: A local subscriber's delivery: (key, encoding, payload) -> None.
+LocalSink = Callable[[str, str, bytes], None]
+
+
+class _LocalRoutes:
+    """This bus's callback subscriptions, for its own publishers to deliver to directly."""
+
+    def __init__(self) -> None:
+        self._routes: list[tuple[zenoh.KeyExpr, LocalSink]] = []
+        self.version = 0  # changes whenever a route is added (publishers re-match)
+        self.closed = False
+
+    def add(self, key_expr: str, sink: LocalSink) -> None:
+        self._routes.append((zenoh.KeyExpr(key_expr), sink))
+        self.version += 1
+
+    def sinks_for(self, key: str) -> tuple[LocalSink, ...]:
+        """The subscriptions a put on ``key`` reaches (as Zenoh matches them)."""
+        if self.closed:
+            return ()
+        key_expr = zenoh.KeyExpr(key)
+        return tuple(sink for expr, sink in self._routes if expr.intersects(key_expr))
+
+    def close(self) -> None:
+        self._routes.clear()
+        self.closed = True
+        self.version += 1
 
 
 class _Inbox(Generic[T]):
@@ -199,13 +234,32 @@ class PolledSubscription(Generic[T]):
 
 
 class Publisher(Generic[T]):
-    def __init__(self, topic: Topic[T], publisher: Any) -> None:
+    def __init__(
+        self,
+        topic: Topic[T],
+        publisher: Any,
+        local: _LocalRoutes | None = None,
+        key: str = "",
+    ) -> None:
         self.topic = topic
         self._publisher = publisher
+        self._local = local
+        self._key = key
+        self._encoding = topic.codec.encoding
+        self._sinks: tuple[LocalSink, ...] = ()
+        self._routes_version = -1
         self.sent = 0
 
     def put(self, message: T) -> None:
-        self._publisher.put(self.topic.codec.encode(message))
+        payload = self.topic.codec.encode(message)
+        self._publisher.put(payload)  # other sessions, and this bus's polled subscribers
+        local = self._local
+        if local is not None:  # this bus's callback subscribers
+            if self._routes_version != local.version:
+                self._sinks = local.sinks_for(self._key)
+                self._routes_version = local.version
+            for sink in self._sinks:
+                sink(self._key, self._encoding, payload)
         self.sent += 1
 
 
@@ -221,6 +275,7 @@ class Bus:
         self._inboxes: list[_Inbox[Any]] = []
         self.rejected: collections.Counter[str] = collections.Counter()
         self.reject_listeners: list[Callable[[str, str], None]] = []
+        self._local = _LocalRoutes()
 
     def key(self, topic: Topic[Any]) -> str:
         return topic.key(self.robot_id)
@@ -233,7 +288,7 @@ class Bus:
             congestion_control=zenoh.CongestionControl.DROP,
         )
         self._declared.append(declared)
-        return Publisher(topic, declared)
+        return Publisher(topic, declared, self._local, self.key(topic))
 
     # -- subscribe ---------------------------------------------------------------------
     def _inbox(self, depth: int | None) -> _Inbox[Any]:
@@ -249,7 +304,10 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             inbox.push_threadsafe(sample.payload.to_bytes())
 
-        self._declare_callback(topic.key(robot_id or self.robot_id), on_sample)
+        def local(key: str, encoding: str, payload: bytes) -> None:
+            inbox.push_threadsafe(payload)
+
+        self._declare_callback(topic.key(robot_id or self.robot_id), on_sample, local)
         return Subscription(topic, inbox, lambda why: self._reject(topic.name, why))
 
     def subscribe_polled(
@@ -275,12 +333,21 @@ class Bus:
                 RawSample(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes())
             )
 
-        self._declare_callback(key_expr, on_sample)
+        def local(key: str, encoding: str, payload: bytes) -> None:
+            inbox.push_threadsafe(RawSample(key, encoding, payload))
+
+        self._declare_callback(key_expr, on_sample, local)
         return inbox
 
-    def _declare_callback(self, key_expr: str, fn: Callable[[zenoh.Sample], None]) -> None:
+    def _declare_callback(
+        self, key_expr: str, fn: Callable[[zenoh.Sample], None], local: LocalSink
+    ) -> None:
+        """``fn`` for what other sessions publish, ``local`` for this bus's publishers."""
         handler = zenoh.handlers.Callback(fn, indirect=False)
-        self._declared.append(self.session.declare_subscriber(key_expr, handler))
+        self._declared.append(
+            self.session.declare_subscriber(key_expr, handler, allowed_origin=zenoh.Locality.REMOTE)
+        )
+        self._local.add(key_expr, local)
 
     def _reject(self, topic: str, why: str) -> None:
         self.rejected[topic] += 1
@@ -343,6 +410,7 @@ class Bus:
         )
 
     def close(self) -> None:
+        self._local.close()
         for inbox in self._inboxes:
             inbox.close()
         for declared in reversed(self._declared):

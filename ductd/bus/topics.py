@@ -7,6 +7,7 @@ is JSON. ``cmd/...`` topics are the only ones a remote peer may write.
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -187,7 +188,10 @@ MAP_CODEC: Codec[OccupancyMap] = Codec(_MAP_SCHEMA, True, _encode_map, _decode_m
 
 
 def _fields(*names: str) -> Any:
-    return lambda message: tuple(getattr(message, n) for n in names)
+    """The named attributes of a message, as a tuple (``operator.attrgetter``)."""
+    if len(names) == 1:
+        return lambda message: (getattr(message, names[0]),)
+    return operator.attrgetter(*names)
 
 
 ENCODER_CODEC = struct_codec(

@@ -58,6 +58,9 @@ X, Y, THETA, V, OMEGA, BIAS = range(STATE_DIM)
 H_POSE: Array = np.hstack([np.eye(3), np.zeros((3, 3))])
 #: A gyro observes omega + bias.
 H_GYRO: Array = np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
+#: ``np.eye(STATE_DIM)``, built once (read-only: copy it to change it).
+_IDENTITY: Array = np.eye(STATE_DIM)
+_IDENTITY.setflags(write=False)
 
 
 def wrap_angle(angle_rad: float) -> float:
@@ -216,7 +219,7 @@ class PoseEkf:
 
         heading = float(self._kf.x[THETA, 0]) + 0.5 * dtheta_rad
         c, s = math.cos(heading), math.sin(heading)
-        f = np.eye(STATE_DIM)
+        f = _IDENTITY.copy()
         f[X, THETA] = -ds_m * s
         f[Y, THETA] = ds_m * c
         f[V, V] = 0.0
@@ -231,13 +234,21 @@ class PoseEkf:
         q = (g * (var_ds, var_dtheta)) @ g.T
         q[BIAS, BIAS] += self.config.gyro.bias_walk_rad_s2**2 * dt_s
 
-        self._kf.F = f
-        self._kf.Q = q
-        self._kf.predict(u=(ds_m, dtheta_rad, dt_s))
+        kf = self._kf
+        kf.F = f
+        kf.Q = q
+        # filterpy's ``predict`` (predict_x, then P = F P F' + Q, the priors kept), with
+        # the odom covariance moved by the same F and Q in the same matrix products: the
+        # two 6x6 covariances stacked, each product done once for both (numpy multiplies
+        # each matrix of a stack as it would alone: the same values as two calls).
+        kf.predict_x((ds_m, dtheta_rad, dt_s))
+        both = np.matmul(np.matmul(f, np.stack((kf.P, self._p_odom))), f.T) + q
+        kf.x_prior = np.copy(kf.x)
+        kf.P_prior = np.copy(both[0])
         # F P F' + Q with Q >= 0 stays positive definite: symmetrising is enough here (the
         # updates, which subtract, check definiteness).
-        self._kf.P = symmetric(self._kf.P)
-        self._p_odom = symmetric(f @ self._p_odom @ f.T + q)
+        both = 0.5 * (both + both.transpose(0, 2, 1))
+        kf.P, self._p_odom = both[0], both[1]
 
     # ------------------------------------------------------------------ updates
 
@@ -257,8 +268,7 @@ class PoseEkf:
             self.gated_gyro_updates += 1
             result = UpdateResult(False, nis, self.gyro_gate, y, s)
         else:
-            self._scalar_update(y, H_GYRO, var)
-            self._p_odom = symmetric(_joseph_scalar(self._p_odom, H_GYRO, var))
+            self._gyro_update(y, var)
             self.accepted_gyro_updates += 1
             result = UpdateResult(True, nis, self.gyro_gate, y, s)
         self.last_gyro_update = result
@@ -368,21 +378,29 @@ class PoseEkf:
         kf.P = symmetric(i_kh @ kf.P @ i_kh.T + gain @ r @ gain.T)
         kf.y, kf.S, kf.K = y, s, gain
 
-    def _scalar_update(self, y: Array, h: Array, var: float) -> None:
-        """A one-dimensional update in closed form, on the filterpy filter's own state.
+    def _gyro_update(self, y: Array, var: float) -> None:
+        """The accepted gyro update in closed form, on the filterpy filter's own state,
+        and the same Joseph-form update of the odom covariance.
 
         The gyro corrects the filter at every odometry step; filterpy's general update
         (matrix inverse, identity rebuilt each call) costs several times this on the
         robot's processor. The result is the same Joseph-form update, and the filter's
-        ``y``, ``S`` and ``K`` are set as filterpy sets them.
+        ``y``, ``S`` and ``K`` are set as filterpy sets them. The two covariances are
+        stacked so that each matrix product is one call for both (numpy multiplies each
+        matrix of a stack as it would alone: the same values as updating each alone).
         """
         kf = self._kf
-        pht = kf.P @ h.T
-        s = float((h @ pht)[0, 0]) + var
+        h = H_GYRO
+        both = np.stack((kf.P, self._p_odom))
+        pht = both @ h.T  # (2, 6, 1)
+        s = h @ pht + var  # (2, 1, 1)
         k = pht / s
-        kf.x = kf.x + k * float(y[0, 0])
-        kf.P = symmetric(_joseph_scalar(kf.P, h, var))
-        kf.y, kf.S, kf.K = y, np.array([[s]]), k
+        kf.x = kf.x + k[0] * float(y[0, 0])
+        i_kh = _IDENTITY - k @ h
+        both = i_kh @ both @ i_kh.transpose(0, 2, 1) + (var * k) @ k.transpose(0, 2, 1)
+        both = 0.5 * (both + both.transpose(0, 2, 1))
+        kf.P, self._p_odom = both[0], both[1]
+        kf.y, kf.S, kf.K = y, np.array([[float(s[0, 0, 0])]]), k[0]
         kf.x[THETA, 0] = wrap_angle(float(kf.x[THETA, 0]))
 
     def _after_update(self) -> None:
@@ -446,15 +464,6 @@ def _constant(h: Array) -> Any:
 
 def _observe(h: Array) -> Any:
     return lambda x: h @ x
-
-
-def _joseph_scalar(p: Array, h: Array, var: float) -> Array:
-    """Joseph-form covariance update for a 1-D measurement (stays positive definite)."""
-    pht = p @ h.T
-    k = pht / (float((h @ pht)[0, 0]) + var)
-    i_kh = np.eye(p.shape[0]) - k @ h
-    out: Array = i_kh @ p @ i_kh.T + (var * k) @ k.T
-    return out
 
 
 def _invalid(gate: float, dim: int) -> UpdateResult:

@@ -79,16 +79,22 @@ class PoseEstimator:
 
     def on_encoders(self, t_s: float, d_left_counts: int, d_right_counts: int) -> Poses:
         """Encoder increments (counts, forward positive) since the previous reading."""
+        self.advance_encoders(t_s, d_left_counts, d_right_counts)
+        return self.poses
+
+    def advance_encoders(self, t_s: float, d_left_counts: int, d_right_counts: int) -> None:
+        """:meth:`on_encoders` without building the poses (read :attr:`poses` when they
+        are wanted: the same values, for a caller that publishes every few readings)."""
         if self._t_s is None:  # the first reading only starts the clock
             self._t_s = t_s
             self._odom_history.append((t_s, self.ekf.odom_pose))
-            return self.poses
+            return
         left = d_left_counts + self._pending_counts[0]
         right = d_right_counts + self._pending_counts[1]
         dt_s = t_s - self._t_s
         if not dt_s > 0.0:  # duplicate or out-of-order stamp: carry the counts over
             self._pending_counts = (left, right)
-            return self.poses
+            return
         self._pending_counts = (0, 0)
         d_left_m = left * self.metres_per_count
         d_right_m = right * self.metres_per_count
@@ -112,7 +118,6 @@ class PoseEstimator:
         self._t_s = t_s
         self._travel_m += 0.5 * (d_left_m + d_right_m)
         self._remember_odom(t_s)
-        return self.poses
 
     def on_gyro(self, t_s: float, omega_z_rad_s: float, variance: float | None = None) -> None:
         """A raw gyro z rate (bias included); ``variance`` in rad²/s², ``None``: config.

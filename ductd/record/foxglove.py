@@ -251,9 +251,13 @@ def schema_bytes(name: str) -> bytes:
     return json.dumps(SCHEMAS[name], separators=(",", ":")).encode()
 
 
+#: What ``json.dumps(message, separators=(",", ":"), allow_nan=False)`` builds per call.
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode(message: JsonDict) -> bytes:
     """Compact JSON; refuses NaN and infinities (not JSON), which no converter produces."""
-    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(message).encode()
 
 
 # --- converters: one of our messages -> a Foxglove message ------------------------------
@@ -298,13 +302,63 @@ def laser_scan(scan: LaserScan, laser_pose: tuple[float, float, float]) -> bytes
         "start_angle": scan.angle_min_rad,
         "end_angle": scan.angle_min_rad + max(n - 1, 0) * scan.angle_increment_rad,
     }
-    mm = np.rint(np.where(valid, ranges, 0.0) * 1000.0).astype(np.int64).tolist()
-    ranges_json = "e-3,".join(map(str, mm)) + "e-3" if mm else ""
-    intensities_json = ",".join("1" if v else "0" for v in valid.tolist())
-    return (
-        encode(head)[:-1]
-        + f',"ranges":[{ranges_json}],"intensities":[{intensities_json}]}}'.encode()
+    mm = np.rint(np.where(valid, ranges, 0.0) * 1000.0).astype(np.int64)
+    return b"".join(
+        (
+            encode(head)[:-1],
+            b',"ranges":[',
+            millimetres_json(mm),
+            b'],"intensities":[',
+            flags_json(valid),
+            b"]}",
+        )
     )
+
+
+def _digit_table(limit: int) -> npt.NDArray[np.uint32]:
+    """For each value below ``limit`` (10**4), its decimal digits right-aligned in four
+    bytes, the unused leading bytes 0 (a byte no digit has), read as one uint32."""
+    values = np.arange(limit, dtype=np.int64)
+    columns = (values[:, None] // np.array([1000, 100, 10, 1])) % 10 + ord("0")
+    digits = 1 + (values >= 10) + (values >= 100) + (values >= 1000)
+    columns[np.arange(4)[None, :] < (4 - digits)[:, None]] = 0
+    return np.ascontiguousarray(columns, dtype=np.uint8).view(np.uint32).ravel()
+
+
+#: Up to this many millimetres (10 m, beyond any scanner here) the table path is taken.
+_TABLE_LIMIT = 10_000
+_DIGITS = _digit_table(_TABLE_LIMIT)
+_MM_SUFFIX = np.frombuffer(b"e-3,", dtype=np.uint32)[0]
+
+
+def millimetres_json(mm: npt.NDArray[np.int64]) -> bytes:
+    """``b"1584e-3,0e-3,..."``: the values joined, each ``str(v) + "e-3"``.
+
+    The same bytes as ``"e-3,".join(map(str, mm)) + "e-3"``, built from a table of
+    digits with a few array operations instead of formatting 682 Python ints (values
+    outside 0..9999, which no scan of ours has, take that plain way).
+    """
+    n = int(mm.size)
+    if n == 0:
+        return b""
+    if int(mm.min()) < 0 or int(mm.max()) >= _TABLE_LIMIT:
+        return ("e-3,".join(map(str, mm.tolist())) + "e-3").encode()
+    rows = np.empty((n, 2), dtype=np.uint32)  # per value: 4 digit bytes, then "e-3,"
+    rows[:, 0] = _DIGITS[mm]
+    rows[:, 1] = _MM_SUFFIX
+    flat = rows.view(np.uint8).ravel()
+    return flat[flat != 0][:-1].tobytes()  # the padding dropped, and the last ","
+
+
+def flags_json(flags: npt.NDArray[np.bool_]) -> bytes:
+    """``b"1,0,1,..."``: one digit per flag, the same bytes as
+    ``",".join("1" if v else "0" for v in flags)``."""
+    n = int(flags.size)
+    if n == 0:
+        return b""
+    out = np.full(2 * n - 1, ord(","), dtype=np.uint8)
+    out[0::2] = np.where(flags, ord("1"), ord("0"))
+    return out.tobytes()
 
 
 def grid(occupancy: OccupancyMap, frame_id: str = FRAME_MAP) -> JsonDict:

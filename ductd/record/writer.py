@@ -25,7 +25,9 @@ No asyncio or Zenoh here: :mod:`ductd.tasks.recorder` feeds it from the bus.
 from __future__ import annotations
 
 import fcntl
+import itertools
 import os
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,7 +35,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, Any, Literal
 
-from mcap.records import Channel, Message, Metadata, Schema
+import mcap
+from mcap._chunk_builder import ChunkBuilder
+from mcap.opcode import Opcode
+from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -191,6 +196,95 @@ def raw_channel(key: str, encoding: str) -> _RawChannel:
     return _RawChannel(schema or kind or "application/octet-stream", "", "", b"", metadata)
 
 
+# --- appending messages ---------------------------------------------------------------------
+
+#: The mcap releases whose writer internals :class:`MessageAppender` knows.
+_FAST_MCAP_VERSIONS = frozenset({"1.6.0"})
+#: A Message record's head: opcode, record length, channel id, sequence, log and publish
+#: times (what ``mcap.records.Message.write`` writes field by field).
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS_BYTES = 2 + 4 + 8 + 8
+#: A MessageIndex record's head: opcode, record length, channel id, entries' length.
+_INDEX_HEAD = struct.Struct("<BQHI")
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A chunk's message index for one channel, written in two packs instead of two small
+    writes per message (``MessageIndex.write``'s bytes exactly)."""
+
+    def write(self, stream: Any) -> None:
+        records = self.records
+        n = len(records)
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + 16 * n, self.channel_id, 16 * n))
+        stream.write(struct.pack(f"<{2 * n}Q", *itertools.chain.from_iterable(records)))
+
+
+class MessageAppender:
+    """``writer.add_message(channel, t, data, t)`` with the same effect, a few times faster.
+
+    The ``mcap`` writer builds a ``Message`` record object per message and writes it in
+    six small writes with a seek back for the length (and, when the chunk closes, two
+    more per message for its index); at the daemon's ~350 records a second that is most
+    of the recorder's own cost. Here the record is packed at once into the chunk in
+    progress (the index when the chunk closes, too), and the writer's statistics, the
+    chunk's message index and the chunk rotation are updated exactly as
+    ``Writer.add_message`` does: the file
+    is the same byte for byte (``tests/test_record.py`` compares them). Only for the
+    ``mcap`` releases whose internals this knows (``_FAST_MCAP_VERSIONS``) and a chunked
+    writer; otherwise it calls ``add_message``.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        builder = getattr(writer, "_Writer__chunk_builder", None)
+        self.fast = (
+            getattr(mcap, "__version__", "") in _FAST_MCAP_VERSIONS
+            and isinstance(builder, ChunkBuilder)
+            and hasattr(writer, "_Writer__statistics")
+            and hasattr(writer, "_Writer__maybe_finalize_chunk")
+        )
+
+    def add(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
+        writer = self.writer
+        if not self.fast:
+            writer.add_message(channel_id, log_time_ns, data, log_time_ns)
+            return
+        stats = writer._Writer__statistics  # type: ignore[attr-defined]
+        if stats.message_count == 0:
+            stats.message_start_time = log_time_ns
+        else:
+            stats.message_start_time = min(log_time_ns, stats.message_start_time)
+        stats.message_end_time = max(log_time_ns, stats.message_end_time)
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        builder: ChunkBuilder = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+        if builder.num_messages == 0:
+            builder.message_start_time = log_time_ns
+        else:
+            builder.message_start_time = min(builder.message_start_time, log_time_ns)
+        builder.message_end_time = max(builder.message_end_time, log_time_ns)
+        buffer = builder.record_writer._buffer
+        index = builder.message_indices.get(channel_id)
+        if not index:
+            index = builder.message_indices[channel_id] = _PackedMessageIndex(
+                channel_id=channel_id, records=[]
+            )
+        index.records.append((log_time_ns, buffer.tell()))
+        builder.num_messages += 1
+        buffer.write(
+            _MESSAGE_HEAD.pack(
+                Opcode.MESSAGE,
+                _MESSAGE_FIELDS_BYTES + len(data),
+                channel_id,
+                0,
+                log_time_ns,
+                log_time_ns,
+            )
+        )
+        buffer.write(data)
+        writer._Writer__maybe_finalize_chunk()  # type: ignore[attr-defined]
+
+
 # --- one open file --------------------------------------------------------------------------
 
 
@@ -210,6 +304,7 @@ class _OpenFile:
         )
         self.writer.start(library=LIBRARY)
         self.writer.add_metadata(RECORDING_METADATA, metadata)
+        self.add_message = MessageAppender(self.writer).add
         self.schemas: dict[str, int] = {}
         self.channels: dict[tuple[str, str], int] = {}
 
@@ -305,7 +400,7 @@ class RunRecorder:
         if self._closed:
             raise RecordingError(f"{self.run_dir}: the recorder is closed")
         f = self._file or self._open_next()
-        f.writer.add_message(f.raw(key, encoding), log_time_ns, payload, log_time_ns)
+        f.add_message(f.raw(key, encoding), log_time_ns, payload)
         self.stats.messages += 1
         self.stats.payload_bytes += len(payload)
         if self._views is not None:
@@ -330,7 +425,7 @@ class RunRecorder:
             return
         for view in self._views.views(topic.name, message):
             channel = f.view(view.channel, view.schema)
-            f.writer.add_message(channel, log_time_ns, view.body, log_time_ns)
+            f.add_message(channel, log_time_ns, view.body)
             self.stats.views += 1
 
     def flush_due_in_s(self) -> float:

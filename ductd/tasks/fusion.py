@@ -59,9 +59,10 @@ async def run_fusion(
             newest, left, right = sample, left + sample.left_delta, right + sample.right_delta
         if newest is None:
             continue
-        poses = estimator.on_encoders(newest.stamp_s, left, right)
-        state.slipping = poses.map.slipping
+        estimator.advance_encoders(newest.stamp_s, left, right)
+        state.slipping = estimator.slip.slipping  # (what the poses would say)
         if step % publish_every == 0:
+            poses = estimator.poses  # built only when published
             odom_pub.put(pose_message(poses.odom, "odom"))
             pose_pub.put(pose_message(poses.map, "map"))
             state.estimate = (poses.map.x_m, poses.map.y_m, poses.map.yaw_rad)
