@@ -388,3 +388,16 @@ def test_scan_smoothing_matches_the_nan_reductions(values: list[float], half: in
     angles = np.linspace(-1.0, 1.0, len(ranges))
     fast = scan_end_points(ranges, angles, (0.0, 0.0, 0.0), smooth_beams=2 * half + 1)
     np.testing.assert_array_equal(fast, _smoothed_reference(ranges, angles, half))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_body_clearance_is_the_interpolated_clearance_zeroed_on_lethal_cells(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    local = LocalCostmap(CONFIG, HazardLayer())
+    local.add_points(0.0, rng.uniform(-0.6, 0.6, (int(rng.integers(1, 60)), 2)), (0.0, 0.0))
+    costmap = local.build((0.0, 0.0))
+    pts = rng.uniform(-0.7, 0.7, (200, 2))  # some beyond the grid
+    expected = costmap.clearance_at(pts)
+    expected[costmap.cost_at(pts) == COST_LETHAL] = 0.0
+    np.testing.assert_array_equal(costmap.body_clearance(pts), expected)

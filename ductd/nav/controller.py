@@ -55,7 +55,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .config import NavConfig
-from .costmap import COST_LETHAL, Costmap
+from .costmap import Costmap
 from .escape import Escape, find_escape
 
 FloatArray = npt.NDArray[np.float64]
@@ -131,10 +131,9 @@ def footprint_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray
     wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
     wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
     pts = np.column_stack([wx.ravel(), wy.ravel()])
-    d = local.clearance_at(pts)
     # interpolation cannot resolve the last millimetres before a line of laser points (a
     # footprint edge could pass through it): a sample in a cell holding a point touches
-    d[local.cost_at(pts) == COST_LETHAL] = 0.0
+    d = local.body_clearance(pts)
     return np.asarray(d.reshape(len(poses), len(px)).min(axis=1), dtype=np.float64)
 
 

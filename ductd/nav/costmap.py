@@ -187,6 +187,21 @@ class Costmap:
         out[~inside] = 0.0
         return np.asarray(out, dtype=np.float64)
 
+    def body_clearance(self, xy: npt.ArrayLike) -> FloatArray:
+        """``clearance_at`` (finite points), and 0 where a point's cell is lethal: as
+        ``footprint_clearance`` reads the body's perimeter, in one pass over the points
+        (it runs on every candidate pose of every control step)."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        d = self.clearance_at(pts)
+        ny, nx = self.cost.shape
+        cols = np.floor(pts[:, 0] / self.resolution_m).astype(np.intp) - self.ix0
+        rows = np.floor(pts[:, 1] / self.resolution_m).astype(np.intp) - self.iy0
+        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+        lethal = np.zeros(len(pts), dtype=bool)
+        lethal[inside] = self.cost[rows[inside], cols[inside]] == COST_LETHAL
+        d[lethal] = 0.0
+        return d
+
     def clearance_exact(self, xy: npt.ArrayLike) -> FloatArray:
         """Exact clearance where the builder provides it (the local costmap), else the
         interpolated one. Interpolation between cell centres flattens the ridge of the
