@@ -87,6 +87,72 @@ class GridWindow:
         return (self.ix0 * self.resolution_m, self.iy0 * self.resolution_m)
 
 
+@dataclass(frozen=True, slots=True)
+class TracedScan:
+    """A scan traced through the cells (``trace_scan``): per cell of the window
+    ``lo .. lo + (nx, ny)`` (``[iy, ix]``), how many beam samples passed through it and
+    how many hit end points it holds. Grids with the same cell size and ray step update
+    from it as from the scan (``OccupancyGrid.insert_traced``)."""
+
+    origin: FloatArray  # (2,) map frame
+    lo: npt.NDArray[np.int64]  # (2,) cell (ix, iy) of the window's corner
+    passed: IntArray  # (ny, nx)
+    ended: IntArray  # (ny, nx)
+    resolution_m: float
+    ray_step_cells: float
+
+
+def trace_scan(
+    origin_xy: npt.ArrayLike,
+    endpoints_xy: npt.ArrayLike,
+    hit: npt.ArrayLike,
+    resolution_m: float,
+    config: GridConfig,
+) -> TracedScan | None:
+    """The cells a scan's beams pass through and end in (see ``insert_scan``), over the
+    bounding box of the origin and end points (a cell of margin); ``None`` without any
+    usable beam. Non-finite rows are ignored."""
+    origin = np.asarray(origin_xy, dtype=np.float64).reshape(2)
+    ends = np.asarray(endpoints_xy, dtype=np.float64).reshape(-1, 2)
+    hits = np.asarray(hit, dtype=bool).reshape(-1)
+    if not np.isfinite(ends).all():
+        finite = np.isfinite(ends).all(axis=1)
+        ends, hits = ends[finite], hits[finite]
+    if ends.shape[0] == 0 or not np.isfinite(origin).all():
+        return None
+    res = resolution_m
+    lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
+    hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
+    nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
+    step = config.ray_step_cells
+    passed = _ray_counts(origin, ends, step, res, res * 0.5, lo, nx, ny)
+    ended = _counts(ends if hits.all() else ends[hits], lo, nx, ny, res)
+    return TracedScan(origin, lo, passed, ended, res, step)
+
+
+def merge_traced(a: TracedScan, b: TracedScan) -> TracedScan:
+    """One scan traced in two parts from the same origin (e.g. its returns, then its
+    beams without one): the counts of both over the union of their windows, as if traced
+    at once."""
+    if not (
+        np.array_equal(a.origin, b.origin)
+        and a.resolution_m == b.resolution_m
+        and a.ray_step_cells == b.ray_step_cells
+    ):
+        raise ValueError("traced parts of different scans or grids")
+    lo = np.minimum(a.lo, b.lo)
+    hi = np.maximum(a.lo + a.passed.shape[::-1], b.lo + b.passed.shape[::-1])
+    shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
+    passed = np.zeros(shape, dtype=np.int64)
+    ended = np.zeros(shape, dtype=np.int64)
+    for part in (a, b):
+        dx, dy = (int(v) for v in part.lo - lo)
+        h, w = part.passed.shape
+        passed[dy : dy + h, dx : dx + w] += part.passed
+        ended[dy : dy + h, dx : dx + w] += part.ended
+    return TracedScan(a.origin, lo, passed, ended, a.resolution_m, a.ray_step_cells)
+
+
 class OccupancyGrid:
     """Log-odds occupancy in tiles created on demand."""
 
@@ -248,25 +314,20 @@ class OccupancyGrid:
         ``weight`` scales both log-odds steps: a keyframe standing for the several scans
         taken near it counts as that many observations.
         """
-        origin = np.asarray(origin_xy, dtype=np.float64).reshape(2)
-        ends = np.asarray(endpoints_xy, dtype=np.float64).reshape(-1, 2)
-        hits = np.asarray(hit, dtype=bool).reshape(-1)
-        finite = np.isfinite(ends).all(axis=1)
-        if not finite.all():
-            ends, hits = ends[finite], hits[finite]
-        if ends.shape[0] == 0 or not np.isfinite(origin).all():
-            return
-        res = self.resolution_m
-        lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
-        hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
-        nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
-        win = self.window(int(lo[0]), int(lo[1]), nx, ny)
+        traced = trace_scan(origin_xy, endpoints_xy, hit, self.resolution_m, self.config)
+        if traced is not None:
+            self.insert_traced(traced, weight)
+
+    def insert_traced(self, traced: TracedScan, weight: float = 1.0) -> None:
+        """``insert_scan`` of a scan already traced (``trace_scan``, the same cell size
+        and ray step as this grid's): the same update."""
         cfg = self.config
-        passed = _ray_counts(origin, ends, cfg.ray_step_cells, res, res * 0.5, lo, nx, ny)
-        ended = _counts(ends[hits], lo, nx, ny, res)
+        lo, (ny, nx) = traced.lo, traced.passed.shape
+        win = self.window(int(lo[0]), int(lo[1]), nx, ny)
+        passed, ended = traced.passed, traced.ended
         occupied = ended > 0
         if cfg.hit_min_share > 0.0:
-            near = _near_origin(origin, lo, nx, ny, res, cfg.hit_share_range_m)
+            near = _near_origin(traced.origin, lo, nx, ny, self.resolution_m, cfg.hit_share_range_m)
             occupied &= ~near | (ended >= cfg.hit_min_share * (ended + passed))
         free = (passed > 0) & ~occupied
         values = win.values
@@ -360,8 +421,11 @@ def _beam_samples(
         counts = np.floor(np.maximum(length - stop_short_m, 0.0) / step)
     counts = np.where(length > 0.0, counts, 0.0).astype(np.int64)
     first = np.cumsum(counts) - counts
-    k = np.arange(int(counts.sum())) - np.repeat(first, counts)
-    dist = (k + 0.5) * np.repeat(step, counts)
+    # sample k of its beam at (k + 0.5) steps (k counted exactly in float64), in place
+    dist = np.arange(int(counts.sum()), dtype=np.float64)
+    dist -= np.repeat(first, counts)
+    dist += 0.5
+    dist *= np.repeat(step, counts)
     return unit, counts, dist
 
 
@@ -381,13 +445,19 @@ def _ray_counts(
     unit, counts, dist = _beam_samples(origin, ends, step_cells, res, stop_short_m)
     if dist.size == 0:
         return np.zeros((ny, nx), dtype=np.int64)
-    cells = []
+    cells = []  # window cell columns, then rows (whole numbers, as float64: exact)
     for axis in (0, 1):
-        coord = np.repeat(unit[:, axis], counts) * dist
+        coord = np.repeat(unit[:, axis], counts)
+        coord *= dist
         coord += origin[axis]
         coord /= res
-        cells.append(np.floor(coord).astype(np.int64) - lo[axis])
-    return np.bincount(cells[1] * nx + cells[0], minlength=ny * nx).reshape(ny, nx)
+        np.floor(coord, out=coord)
+        coord -= lo[axis]
+        cells.append(coord)
+    flat = cells[1]
+    flat *= nx
+    flat += cells[0]
+    return np.bincount(flat.astype(np.intp), minlength=ny * nx).reshape(ny, nx)
 
 
 def ray_samples(

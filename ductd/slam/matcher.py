@@ -1,8 +1,9 @@
 """Scan-to-local-map matching on a distance field, with the scan's own information.
 
 The local map is a window of the occupancy grid turned into a *distance field*: for each
-cell, the distance (m) to the nearest occupied cell (``scipy.ndimage`` Euclidean distance
-transform), truncated at ``max_distance_m``. Matching minimises
+cell, the distance (m) to the nearest occupied cell (the Euclidean distance transform of
+``scipy.ndimage``, truncated at ``max_distance_m``; ``truncated_distance_m`` gets the same
+numbers faster). Matching minimises
 
     sum_i  rho( d(T(xi) p_i)^2 / sigma^2 )  +  (xi - xi_pred)^T P'^-1 (xi - xi_pred)
 
@@ -34,6 +35,7 @@ iterations.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -42,7 +44,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from .grid import GridWindow
-from .se2 import wrap_angle
+from .se2 import wrap_angle, wrap_angle_float
 
 FloatArray = npt.NDArray[np.float64]
 F32Array = npt.NDArray[np.float32]
@@ -103,14 +105,9 @@ class DistanceField:
         self.resolution_m = window.resolution_m
         self.origin_xy = window.origin_xy
         walls = window.values > occupied_logodds
-        self.wall_count = int(walls.sum())
-        if self.wall_count:
-            cells = ndimage.distance_transform_edt(~walls)
-            dist = np.minimum(cells * self.resolution_m, max_distance_m)
-        else:
-            dist = np.full(walls.shape, max_distance_m)
+        self.wall_count = int(np.count_nonzero(walls))
         self.max_distance_m = max_distance_m
-        self.distance_m: F32Array = np.asarray(dist, dtype=np.float32)
+        self.distance_m: F32Array = truncated_distance_m(walls, self.resolution_m, max_distance_m)
         # cells some beam has seen (and their neighbours): a point beyond the end of a
         # mapped wall lands in never-seen space, where the field's gradient would point
         # along the wall and invent a constraint along a featureless duct
@@ -119,6 +116,7 @@ class DistanceField:
         ny, nx = self.distance_m.shape
         self._flat = self.distance_m.ravel()
         self._nx, self._ny = nx, ny
+        self._stacked: tuple[FloatArray, FloatArray] | None = None  # _stacked_bounds
 
     @classmethod
     def from_window(cls, window: GridWindow, config: MatcherConfig) -> DistanceField:
@@ -127,50 +125,65 @@ class DistanceField:
     def lookup(self, xy: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
         """Distance, d/dx, d/dy at points ``(n, 2)``, and a mask of the points inside the
         field on or next to cells a beam has seen."""
-        res = self.resolution_m
-        gx = (xy[:, 0] - self.origin_xy[0]) / res - 0.5
-        gy = (xy[:, 1] - self.origin_xy[1]) / res - 0.5
-        ix = np.floor(gx)
-        iy = np.floor(gy)
-        fx = gx - ix
-        fy = gy - iy
-        inside = (ix >= 0) & (iy >= 0) & (ix < self._nx - 1) & (iy < self._ny - 1)
-        idx = np.where(inside, iy * self._nx + ix, 0).astype(np.intp)
-        inside &= self._known_flat[idx + np.where(fx > 0.5, 1, 0) + np.where(fy > 0.5, self._nx, 0)]
-        v00 = self._flat[idx]
-        v10 = self._flat[idx + 1]
-        v01 = self._flat[idx + self._nx]
-        v11 = self._flat[idx + self._nx + 1]
-        bottom = v00 + (v10 - v00) * fx
-        top = v01 + (v11 - v01) * fx
-        value = bottom + (top - bottom) * fy
-        ddx = ((v10 - v00) * (1.0 - fy) + (v11 - v01) * fy) / res
-        ddy = (top - bottom) / res
-        return (
-            np.asarray(value, dtype=np.float64),
-            np.asarray(ddx, dtype=np.float64),
-            np.asarray(ddy, dtype=np.float64),
-            inside,
-        )
+        return self.lookup_stacked(np.concatenate([xy[:, 0], xy[:, 1]]))
+
+    def lookup_stacked(
+        self, xy: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+        """``lookup`` of ``n`` points given *stacked*: ``xy`` (2n,) holds their x, then
+        their y (one array op does both coordinates)."""
+        v00, v10, v01, v11, fx, fy, inside = self._cells(xy)
+        slope_bottom = v10 - v00  # float32, as the cells
+        slope_top = v11 - v01
+        bottom = v00 + slope_bottom * fx
+        rise = v01 + slope_top * fx - bottom
+        value = bottom + rise * fy
+        ddx = (slope_bottom * (1.0 - fy) + slope_top * fy) / self.resolution_m
+        return value, ddx, rise / self.resolution_m, inside
 
     def values(self, xy: FloatArray) -> tuple[FloatArray, BoolArray]:
         """Distance (bilinear) at points ``(n, 2)`` and the ``lookup`` mask, no gradient."""
-        res = self.resolution_m
-        gx = (xy[:, 0] - self.origin_xy[0]) / res - 0.5
-        gy = (xy[:, 1] - self.origin_xy[1]) / res - 0.5
-        ix = np.floor(gx)
-        iy = np.floor(gy)
-        fx = gx - ix
-        fy = gy - iy
-        inside = (ix >= 0) & (iy >= 0) & (ix < self._nx - 1) & (iy < self._ny - 1)
-        idx = np.where(inside, iy * self._nx + ix, 0).astype(np.intp)
-        inside &= self._known_flat[idx + np.where(fx > 0.5, 1, 0) + np.where(fy > 0.5, self._nx, 0)]
-        v00 = self._flat[idx]
-        v10 = self._flat[idx + 1]
+        return self.values_stacked(np.concatenate([xy[:, 0], xy[:, 1]]))
+
+    def values_stacked(self, xy: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """``values`` of points given stacked (``lookup_stacked``)."""
+        v00, v10, v01, v11, fx, fy, inside = self._cells(xy)
         bottom = v00 + (v10 - v00) * fx
-        v01 = self._flat[idx + self._nx]
-        top = v01 + (self._flat[idx + self._nx + 1] - v01) * fx
-        return np.asarray(bottom + (top - bottom) * fy, dtype=np.float64), inside
+        top = v01 + (v11 - v01) * fx
+        return bottom + (top - bottom) * fy, inside
+
+    def _cells(
+        self, xy: FloatArray
+    ) -> tuple[F32Array, F32Array, F32Array, F32Array, FloatArray, FloatArray, BoolArray]:
+        """For points given stacked (``lookup_stacked``): the field at the four cell
+        centres around each point (``v00`` below left, ``v10`` right of it, ``v01`` above
+        it, ``v11``), the point's offsets ``fx, fy`` (0..1) from ``v00``'s centre, and the
+        ``lookup`` mask (inside the field, the cell holding the point known). Outside the
+        field the cells read are cell 0's."""
+        n = xy.shape[0] // 2
+        origin, last = self._stacked_bounds(n)
+        grid = (xy - origin) / self.resolution_m - 0.5
+        corner = np.floor(grid)  # of the cell below left, x then y
+        frac = grid - corner
+        fits = (corner >= 0) & (corner < last)
+        inside = fits[:n] & fits[n:]
+        nx = self._nx
+        idx = np.where(inside, corner[n:] * nx + corner[:n], 0).astype(np.intp)
+        upper_half = frac > 0.5
+        inside &= self._known_flat[idx + upper_half[:n] + upper_half[n:] * nx]
+        flat = self._flat
+        right = idx + 1
+        return flat[idx], flat[right], flat[idx + nx], flat[right + nx], frac[:n], frac[n:], inside
+
+    def _stacked_bounds(self, n: int) -> tuple[FloatArray, FloatArray]:
+        """The field's origin and its last corner cells (``nx - 2``, ``ny - 2``: a corner
+        needs its right and upper neighbours), stacked for ``n`` points; kept for the
+        next call with as many."""
+        if self._stacked is None or self._stacked[0].shape[0] != 2 * n:
+            origin = np.repeat(np.array(self.origin_xy, dtype=np.float64), n)
+            last = np.repeat(np.array([self._nx - 1, self._ny - 1], dtype=np.float64), n)
+            self._stacked = (origin, last)
+        return self._stacked
 
     def nearest(self, xy: FloatArray) -> FloatArray:
         """Distance at the cell holding each point (no interpolation); far outside the field."""
@@ -180,6 +193,66 @@ class DistanceField:
         out = self._flat[np.where(inside, iy * self._nx + ix, 0)].astype(np.float64)
         out[~inside] = self.max_distance_m
         return out
+
+
+def truncated_distance_m(walls: BoolArray, resolution_m: float, max_distance_m: float) -> F32Array:
+    """Distance (m, float32) from every cell to the nearest ``walls`` cell, at most
+    ``max_distance_m`` (everywhere that without walls): the same numbers as
+    ``min(ndimage.distance_transform_edt(~walls) * resolution_m, max_distance_m)``.
+
+    The truncation makes it local: only walls fewer than ``cap`` cells away matter, so
+    the squared distance in cells is found exactly by two passes of shifted minima over
+    small integers, separable like the exact transforms: down the columns, the distance
+    to the nearest wall in the column; then along the rows, the least
+    ``dx^2 + column distance^2`` over the ``cap - 1`` columns either side. Anything
+    ``cap`` or more cells away reads ``cap^2`` and is truncated like the scipy result.
+    Only the walls' bounding box widened by ``cap`` is worked out (the rest is farther
+    than that from every wall). A quarter of the time of the full transform on a whole
+    local-map window, less on a duct's; windows where ``cap`` is large (a wide
+    truncation on fine cells) take the scipy transform.
+    """
+    out = np.full(walls.shape, max_distance_m, dtype=np.float32)
+    rows = np.flatnonzero(walls.any(axis=1))
+    if rows.size == 0:
+        return out
+    # cap cells or more: beyond max_distance_m by at least a cell
+    cap = math.ceil(max_distance_m / resolution_m) + 1
+    if cap > 32:
+        cells = ndimage.distance_transform_edt(~walls)
+        return np.minimum(cells * resolution_m, max_distance_m).astype(np.float32)
+    # only the walls' bounding box and cap cells around it can be nearer than that (the
+    # box holds every wall, so the distances within it are the window's)
+    cols = np.flatnonzero(walls.any(axis=0))
+    r0, r1 = max(int(rows[0]) - cap, 0), int(rows[-1]) + cap + 1
+    c0, c1 = max(int(cols[0]) - cap, 0), int(cols[-1]) + cap + 1
+    near = walls[r0:r1, c0:c1]
+    out[r0:r1, c0:c1] = _truncated_distance_near(near, resolution_m, cap, max_distance_m)
+    return out
+
+
+def _truncated_distance_near(
+    walls: BoolArray, resolution_m: float, cap: int, max_distance_m: float
+) -> F32Array:
+    """``truncated_distance_m`` of a window holding a wall, ``cap`` its cut-off (cells)."""
+    small = np.uint8 if 2 * cap * cap < 256 else np.uint16  # holds cap^2 + (cap - 1)^2
+    ny, nx = walls.shape
+    pad = cap - 1  # outside the window: no wall
+    tall = np.full((ny + 2 * pad, nx), cap, dtype=small)
+    tall[pad : pad + ny][walls] = 0
+    column = tall[pad : pad + ny].copy()  # cells to the nearest wall up or down, <= cap
+    for d in range(1, cap):
+        np.minimum(column, tall[pad + d : pad + d + ny] + small(d), out=column)
+        np.minimum(column, tall[pad - d : pad - d + ny] + small(d), out=column)
+    wide = np.full((ny, nx + 2 * pad), cap * cap, dtype=small)
+    np.multiply(column, column, out=wide[:, pad : pad + nx])
+    squared = wide[:, pad : pad + nx].copy()  # squared cells to the nearest wall
+    for d in range(1, cap):
+        np.minimum(squared, wide[:, pad + d : pad + d + nx] + small(d * d), out=squared)
+        np.minimum(squared, wide[:, pad - d : pad - d + nx] + small(d * d), out=squared)
+    np.minimum(squared, small(cap * cap), out=squared)
+    # metres per squared distance, as scipy's sqrt of the integer sum times the cell size
+    table = np.sqrt(np.arange(cap * cap + 1, dtype=np.float64)) * resolution_m
+    return np.take(np.minimum(table, max_distance_m).astype(np.float32), squared)
 
 
 def dilate_cross(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
@@ -198,8 +271,16 @@ def thin_points(points_xy: FloatArray, max_points: int) -> FloatArray:
     n = points_xy.shape[0]
     if n <= max_points:
         return points_xy
+    return points_xy[_thinned(n, max_points)]
+
+
+@functools.lru_cache(maxsize=64)
+def _thinned(n: int, max_points: int) -> npt.NDArray[np.intp]:
+    """The indices ``thin_points`` keeps of ``n`` points (read-only; scans of a laser
+    keep about as many points scan after scan)."""
     keep = np.linspace(0, n - 1, max_points).round().astype(np.intp)
-    return points_xy[keep]
+    keep.setflags(write=False)
+    return keep
 
 
 def match_scan(
@@ -225,28 +306,31 @@ def match_scan(
     # the directions to refine: those of the points near a mapped wall at the prior (a
     # few may be wrong, e.g. at the end of a mapped wall: the final check takes back
     # whatever the iterations moved along a direction that turns out free)
-    linearised = _linearise(field, pts, prior, cfg)
+    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    linearised = _linearise(field, px, py, prior, cfg)
     seen = normals * (linearised[2] > 0.0)[:, None]
     basis = constrained_basis(_normal_information(seen, pts, prior, unit_info), unit_info, cfg)
     pose = prior.copy()
     iterations = 0
     if basis.shape[1]:
+        basis_t = basis.T
+        x, y, theta = (float(v) for v in pose)
         for iterations in range(1, cfg.iterations + 1):
             if iterations > 1:
-                linearised = _linearise(field, pts, pose, cfg)
+                linearised = _linearise(field, px, py, pose, cfg)
             residual, jac, weight = linearised
-            info_scan = (jac * weight[:, None]).T @ jac * unit_info
-            grad_scan = (jac * weight[:, None]).T @ residual * unit_info
+            weighted = (jac * weight[:, None]).T
+            info_scan = weighted @ jac * unit_info
+            grad_scan = weighted @ residual * unit_info
             offset = pose - prior
-            offset[2] = wrap_angle(offset[2])
-            hessian = basis.T @ (info_scan + prior_info) @ basis
-            gradient = basis.T @ (grad_scan + prior_info @ offset)
+            offset[2] = wrap_angle_float(offset[2])
+            hessian = basis_t @ (info_scan + prior_info) @ basis
+            gradient = basis_t @ (grad_scan + prior_info @ offset)
             step = -basis @ np.linalg.solve(hessian, gradient)
-            pose = pose + step
-            pose[2] = float(wrap_angle(pose[2]))
-            if abs(step[0]) + abs(step[1]) < cfg.converged_step_m and abs(step[2]) < (
-                cfg.converged_step_rad
-            ):
+            dx, dy, dtheta = (float(v) for v in step)
+            x, y, theta = x + dx, y + dy, wrap_angle_float(theta + dtheta)
+            pose = np.array([x, y, theta])
+            if abs(dx) + abs(dy) < cfg.converged_step_m and abs(dtheta) < cfg.converged_step_rad:
                 break
     # the information of the points that landed on a wall facing them; whatever the
     # iterations moved along a direction those leave free is taken back
@@ -278,28 +362,29 @@ def _facing_walls(
     step of half that along the tangent, either way, stays as close to one. Not so for a
     point matched along a wall, onto the end of a mapped wall or into a corner."""
     out = np.zeros(pts.shape[0], dtype=np.bool_)
-    has_normal = np.flatnonzero(np.any(normals != 0.0, axis=1))
+    has_normal = np.flatnonzero((normals[:, 0] != 0.0) | (normals[:, 1] != 0.0))
     if has_normal.size == 0:
         return out
     c, s = math.cos(pose[2]), math.sin(pose[2])
     p, n = pts[has_normal], normals[has_normal]
-    world = np.column_stack(
-        [pose[0] + c * p[:, 0] - s * p[:, 1], pose[1] + s * p[:, 0] + c * p[:, 1]]
-    )
-    normal = np.column_stack([c * n[:, 0] - s * n[:, 1], s * n[:, 0] + c * n[:, 1]])
-    tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+    wx = pose[0] + c * p[:, 0] - s * p[:, 1]
+    wy = pose[1] + s * p[:, 0] + c * p[:, 1]
+    nx = c * n[:, 0] - s * n[:, 1]
+    ny = s * n[:, 0] + c * n[:, 1]
     probe = cfg.normal_probe_m
-    # the point itself, then along the normal both ways, then along the tangent: one lookup
-    offsets = (0.0, probe, -probe, 0.5 * probe, -0.5 * probe)
-    steps = [world + k * (normal if i < 3 else tangent) for i, k in enumerate(offsets)]
-    values, inside = field.values(np.vstack(steps))
+    # the point itself, then along the normal both ways, then along the tangent (-ny, nx)
+    # both ways: rows of one lookup
+    step = np.array([0.0, probe, -probe, 0.5 * probe, -0.5 * probe])[:, None]
+    x = wx + step * np.stack([nx, nx, nx, -ny, -ny])
+    y = wy + step * np.stack([ny, ny, ny, nx, nx])
+    values, inside = field.values_stacked(np.concatenate([x.ravel(), y.ravel()]))
     d = values.reshape(5, -1)
     rise = np.maximum(d[1], d[2]) - d[0]
     along = np.maximum(d[3], d[4]) - d[0]
     close = d[0] < min(max_distance_m, 0.999 * field.max_distance_m)
     facing = rise >= cfg.normal_min_alignment * probe
     continues = along <= 0.5 * (1.0 - cfg.normal_min_alignment) * probe
-    out[has_normal] = inside[: world.shape[0]] & close & facing & continues
+    out[has_normal] = inside[: wx.shape[0]] & close & facing & continues
     return out
 
 
@@ -320,19 +405,22 @@ def _keep_along(
 
 
 def _linearise(
-    field: DistanceField, pts: FloatArray, pose: FloatArray, cfg: MatcherConfig
+    field: DistanceField, px: FloatArray, py: FloatArray, pose: FloatArray, cfg: MatcherConfig
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Residuals (n,), Jacobian (n, 3) and robust weights (n,) at ``pose``."""
+    """Residuals (n,), Jacobian (n, 3) and robust weights (n,) at ``pose`` of the points
+    ``(px[i], py[i])`` (robot frame)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    rx = c * pts[:, 0] - s * pts[:, 1]
-    ry = s * pts[:, 0] + c * pts[:, 1]
-    world = np.column_stack([rx + pose[0], ry + pose[1]])
-    dist, ddx, ddy, inside = field.lookup(world)
-    jac = np.column_stack([ddx, ddy, -ddx * ry + ddy * rx])
-    abs_d = np.abs(dist)
-    weight = np.where(abs_d <= cfg.huber_m, 1.0, cfg.huber_m / np.maximum(abs_d, 1e-12))
+    rx = c * px - s * py
+    ry = s * px + c * py
+    dist, ddx, ddy, inside = field.lookup_stacked(np.concatenate([rx + pose[0], ry + pose[1]]))
+    jac = np.empty((px.shape[0], 3))
+    jac[:, 0] = ddx
+    jac[:, 1] = ddy
+    jac[:, 2] = -ddx * ry + ddy * rx
+    # Huber: 1 within huber_m, huber_m / |d| beyond (huber_m / huber_m is exactly 1)
+    weight = cfg.huber_m / np.maximum(np.abs(dist), cfg.huber_m)
     # points far from every wall (new space, clutter) say nothing about the pose
-    weight[(dist >= 0.999 * field.max_distance_m) | ~inside] = 0.0
+    weight *= (dist < 0.999 * field.max_distance_m) & inside
     return dist, jac, weight
 
 
@@ -355,34 +443,43 @@ def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
     if n < cfg.normal_min_points:
         return out
     index = np.arange(n)
-    step = np.hypot(*np.diff(pts, axis=0).T)
-    gap = np.minimum(np.append(step, np.inf), np.insert(step, 0, np.inf))
+    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    step = np.hypot(np.diff(px), np.diff(py))
+    gap = np.empty(n)  # to the nearer scan neighbour
+    gap[:-1] = step
+    gap[-1] = np.inf
+    np.minimum(gap[1:], step, out=gap[1:])
     radius = np.clip(cfg.normal_spacing_radius * gap, cfg.normal_radius_m, cfg.normal_max_radius_m)
     # both sides at once: rows [0, n) look back along the scan, rows [n, 2n) ahead
-    sign = np.repeat([-1, 1], n)
-    base = np.tile(index, 2)
-    r2 = np.tile(radius**2, 2)
-    centre = pts[base]
+    sign = np.ones(2 * n, dtype=np.intp)
+    sign[:n] = -1
+    base = np.concatenate([index, index])
+    r2 = np.concatenate([radius**2, radius**2])
+    cx, cy = px[base], py[base]
     lo = np.zeros(2 * n, dtype=np.intp)
     hi = np.minimum(np.concatenate([index, n - 1 - index]), cfg.normal_max_neighbours)
-    while np.any(lo < hi):
-        mid = (lo + hi + 1) // 2
-        d = pts[base + sign * mid] - centre
-        inside = d[:, 0] ** 2 + d[:, 1] ** 2 <= r2
+    # each step at least halves every row's interval [lo, hi]; a row already settled
+    # (lo == hi, a point within the radius or the centre itself) stays as it is
+    for _ in range(int(hi.max()).bit_length()):
+        mid = (lo + hi + 1) >> 1
+        j = base + sign * mid
+        dx = px[j] - cx
+        dy = py[j] - cy
+        inside = dx * dx + dy * dy <= r2
         lo = np.where(inside, mid, lo)
         hi = np.where(inside, hi, mid - 1)
-    reach = (lo[:n], lo[n:])
-    first, last = index - reach[0], index + reach[1] + 1  # window [first, last)
-    centred = pts - pts.mean(axis=0)
-    x, y = centred[:, 0], centred[:, 1]
-    sums = np.zeros((n + 1, 5))
-    np.cumsum(np.column_stack([x, y, x * x, y * y, x * y]), axis=0, out=sums[1:])
-    window = sums[last] - sums[first]
+    first, last = index - lo[:n], index + lo[n:] + 1  # window [first, last)
+    mean = pts.mean(axis=0)
+    x, y = px - mean[0], py - mean[1]  # centred
+    sums = np.zeros((5, n + 1))  # running sums of x, y, xx, yy, xy (the window's: a difference)
+    for row, term in enumerate((x, y, x * x, y * y, x * y)):
+        np.cumsum(term, out=sums[row, 1:])
+    window = sums[:, last] - sums[:, first]
     count = (last - first).astype(np.float64)
-    mx, my = window[:, 0] / count, window[:, 1] / count
-    sxx = window[:, 2] / count - mx * mx
-    syy = window[:, 3] / count - my * my
-    sxy = window[:, 4] / count - mx * my
+    mx, my = window[0] / count, window[1] / count
+    sxx = window[2] / count - mx * mx
+    syy = window[3] / count - my * my
+    sxy = window[4] / count - mx * my
     half_diff = 0.5 * (sxx - syy)
     root = np.sqrt(half_diff**2 + sxy**2)
     along = 0.5 * (sxx + syy) + root

@@ -57,7 +57,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from .grid import GridConfig, OccupancyGrid
+from .grid import GridConfig, OccupancyGrid, TracedScan, trace_scan
 from .matcher import (
     DistanceField,
     MatcherConfig,
@@ -306,6 +306,8 @@ class Slam:
         self._loop_submap: tuple[int, int, DistanceField, SearchWindow] | None = None
         self._loop_edges_added = False
         self._pending: _PendingCorrection | None = None
+        # the pose and the traced returns of the last scan mapped by ``process``
+        self._last_trace: tuple[FloatArray, TracedScan | None] | None = None
 
     # -- per scan ----------------------------------------------------------------------
 
@@ -330,17 +332,27 @@ class Slam:
                 if score >= cfg.min_match_score:
                     pose, cov = self.prior.correct(stamp_s, result.pose, result.covariance)
                     matched = True
-        self._insert(self.local, pose, points, laser)
+        traced = trace_scan(
+            compose(pose, laser)[:2],
+            transform_points(pose, points),
+            np.ones(points.shape[0], dtype=bool),
+            cfg.grid.resolution_m,
+            cfg.grid,
+        )
+        if traced is not None:
+            self.local.insert_traced(traced)
+        self._last_trace = (pose.copy(), traced)
         self._scans_since_field += 1
         if self._last_pose is not None:
             self._travel_m += math.hypot(*(pose[:2] - self._last_pose[:2]))
         self._last_pose = pose.copy()
-        is_keyframe = self._wants_keyframe(pose)
+        relative = self._relative_to_keyframe(pose)
+        is_keyframe = self._wants_keyframe(relative)
         if is_keyframe:
             self._add_keyframe(stamp_s, pose, points, laser)
         else:
-            kf = len(self.keyframes) - 1
-            self._record_scan(stamp_s, kf, between(self.graph.pose(kf), pose))
+            assert relative is not None
+            self._record_scan(stamp_s, len(self.keyframes) - 1, relative)
         shift = self._loop_work(is_keyframe)
         loop_closed = shift is not None
         if loop_closed:
@@ -352,6 +364,15 @@ class Slam:
         return ScanOutcome(
             pose, cov, matched, score, is_keyframe, loop_closed, 0.0 if shift is None else shift
         )
+
+    def returns_traced_at(self, pose: FloatArray) -> TracedScan | None:
+        """The returns of the last scan ``process`` mapped, traced through the cells
+        (``grid.trace_scan``), if it mapped them at exactly ``pose``: a live map of the
+        same cells (``MapKeeper.add_scan``) takes them as they are. ``None`` otherwise
+        (no scan yet, another pose, no returns)."""
+        if self._last_trace is None or not np.array_equal(self._last_trace[0], pose):
+            return None
+        return self._last_trace[1]
 
     def add_unmatched(
         self,
@@ -412,10 +433,17 @@ class Slam:
 
     # -- keyframes and trajectory ------------------------------------------------------
 
-    def _wants_keyframe(self, pose: FloatArray) -> bool:
+    def _relative_to_keyframe(self, pose: FloatArray) -> FloatArray | None:
+        """``pose`` in the frame of the newest keyframe (``None`` before the first)."""
         if not self.keyframes:
+            return None
+        return between(self.graph.pose(len(self.keyframes) - 1), pose)
+
+    def _wants_keyframe(self, rel: FloatArray | None) -> bool:
+        """Whether a scan at ``rel`` from the newest keyframe (``_relative_to_keyframe``)
+        is far enough from it to become one."""
+        if rel is None:
             return True
-        rel = between(self.graph.pose(len(self.keyframes) - 1), pose)
         return bool(
             math.hypot(rel[0], rel[1]) >= self.config.keyframe_distance_m
             or abs(rel[2]) >= self.config.keyframe_angle_rad
@@ -690,7 +718,7 @@ class Slam:
         if first >= len(self._stamps):
             return np.zeros((0, 3))
         nodes = np.array(self._scan_keyframe[first:])
-        return compose(self.graph.poses[nodes], np.array(self._scan_relative[first:]))
+        return compose(self.graph.poses_of(nodes), np.array(self._scan_relative[first:]))
 
     def restore_state(self, state: SlamExport) -> None:
         """Carry on from ``state`` (a fresh ``Slam`` only): keyframes, pose graph, the

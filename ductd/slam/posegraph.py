@@ -85,6 +85,13 @@ class PoseGraph:
     def pose(self, node: int) -> FloatArray:
         return self._poses[node].copy()
 
+    def poses_of(self, nodes: npt.ArrayLike) -> FloatArray:
+        """The poses (m, 3) of ``nodes`` (m,): ``poses[nodes]``, gathering only those
+        nodes (a few recent keyframes, not the whole graph)."""
+        distinct, where = np.unique(np.asarray(nodes, dtype=np.intp), return_inverse=True)
+        rows = np.array([self._poses[k] for k in distinct], dtype=np.float64).reshape(-1, 3)
+        return rows[where.reshape(-1)]
+
     def copy(self) -> PoseGraph:
         """A graph with copies of the poses and the same (immutable) edges."""
         return PoseGraph(self.loop_cauchy_scale, [p.copy() for p in self._poses], list(self.edges))

@@ -51,7 +51,10 @@ class EstimatorPrior:
 
     def predict(self, stamp_s: float) -> tuple[FloatArray, FloatArray]:
         del stamp_s  # the latest estimate (see module doc)
-        return _pose_and_covariance(self.estimator.poses.map)
+        # the EKF's map pose and covariance as ``estimator.poses.map`` has them, without
+        # working out the odom view too
+        ekf = self.estimator.ekf
+        return np.array(ekf.map_pose, dtype=np.float64), np.array(ekf.map_covariance)
 
     def correct(
         self, stamp_s: float, pose: FloatArray, covariance: FloatArray

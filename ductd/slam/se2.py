@@ -6,6 +6,8 @@ Vectorised over a leading axis: every function accepts one pose ``(3,)`` or a st
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -15,6 +17,12 @@ FloatArray = npt.NDArray[np.float64]
 def wrap_angle(theta_rad: npt.ArrayLike) -> FloatArray:
     """Angles mapped into [-pi, pi)."""
     return np.asarray((np.asarray(theta_rad) + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
+
+
+def wrap_angle_float(theta_rad: float) -> float:
+    """``wrap_angle`` of one angle as a Python float (the same number, without numpy's
+    per-call cost: Python's float ``%`` rounds as numpy's)."""
+    return (theta_rad + math.pi) % math.tau - math.pi
 
 
 def compose(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:

@@ -12,7 +12,8 @@ snapshots are written every ``snapshot_period_s`` of daemon time by a worker thr
 a copy of the map (atomic files: a crash leaves the previous complete snapshot), and the
 final map, trajectory and ``poses.txt`` when the task ends (the daemon stopping cancels
 it). The time each scan takes is counted: ``slam_scan_max_us``, ``slam_scan_p95_us``
-(over the last ``TIMING_WINDOW`` scans) and ``slam_scans_over_25ms``.
+(over the last ``TIMING_WINDOW`` scans, refreshed every ``P95_EVERY``) and
+``slam_scans_over_25ms``.
 
 **The motion gate** (gmapping's linear/angular/temporal update thresholds; off unless
 ``MappingSettings`` sets them): a scan is matched (``Slam.process``) only once the odom
@@ -60,7 +61,7 @@ from ..bus import topics
 from ..bus.session import Bus, Publisher, Subscription
 from ..fusion.estimator import PoseEstimator
 from ..slam.dropouts import no_return_reach_m
-from ..slam.grid import OccupancyGrid
+from ..slam.grid import OccupancyGrid, TracedScan, merge_traced, trace_scan
 from ..slam.mapio import SnapshotWriter, atomic_write_bytes, write_map
 from ..slam.pipeline import ScanOutcome, Slam, SlamConfig, scan_points
 from ..slam.prior import EstimatorPrior
@@ -83,6 +84,8 @@ LIVE_MAP_HIT_MIN_SHARE = 0.1
 MAX_EXTENT_M = 5_000.0
 #: Scans whose processing times make up ``slam_scan_p95_us``.
 TIMING_WINDOW = 1000
+#: ``slam_scan_p95_us`` is worked out again after this many timed scans.
+P95_EVERY = 100
 #: A scan taking longer than this is counted in ``slam_scans_over_25ms``.
 SLOW_SCAN_S = 0.025
 #: The pose file carries at most this many poses since the last state file.
@@ -180,6 +183,7 @@ class MapKeeper:
         laser_pose: FloatArray,
         *,
         no_return_clear_m: float = NO_RETURN_CLEAR_M,
+        returns: TracedScan | None = None,
     ) -> None:
         """A scan between keyframes, once, at its corrected pose: the live map then holds
         every scan, so the space the robot is about to drive through is free as soon as
@@ -188,13 +192,27 @@ class MapKeeper:
         long duct nothing is in range, yet the centre of the duct ahead is open. A short
         run of missing beams between two returns is a dropout on the wall and clears
         only to the nearer neighbour's range (``slam.dropouts``). Rebuilds after loop closures
-        and the final map use the keyframes only."""
+        and the final map use the keyframes only.
+
+        ``returns``: the scan's returns already traced from ``pose`` (the SLAM's own
+        update of its local grid, ``Slam.returns_traced_at``): only the beams without a
+        return are traced here, and the map updates as if all were traced at once."""
         cfg = self.slam.config
         r = np.asarray(ranges_m, dtype=np.float64)
         with np.errstate(invalid="ignore"):
             hit = np.isfinite(r) & (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
             missing = ~np.isfinite(r) | (r > cfg.max_range_m)
-        use = hit | missing
+        origin = compose(pose, laser_pose)[:2]
+        if returns is not None and not (
+            np.array_equal(returns.origin, origin)
+            and returns.resolution_m == self.grid.resolution_m
+            and returns.ray_step_cells == self.grid_config.ray_step_cells
+        ):
+            returns = None
+        if returns is not None and not missing.any():
+            self.grid.insert_traced(returns)  # every beam with a return: traced already
+            return
+        use = hit | missing if returns is None else missing
         # a lone missing beam between two returns is a dropout on a wall, not open space:
         # it clears only to its neighbours' range, never through the wall
         reach = no_return_reach_m(np.where(hit, r, np.nan), hit, no_return_clear_m)[use]
@@ -202,11 +220,17 @@ class MapKeeper:
         local = np.column_stack(
             [laser_pose[0] + reach * np.cos(a), laser_pose[1] + reach * np.sin(a)]
         )
-        origin = compose(pose, laser_pose)[:2]
-        self.grid.insert_scan(origin, transform_points(pose, local), hit[use])
+        ends = transform_points(pose, local)
+        if returns is None:
+            self.grid.insert_scan(origin, ends, hit[use])
+            return
+        rest = trace_scan(origin, ends, hit[use], self.grid.resolution_m, self.grid_config)
+        self.grid.insert_traced(returns if rest is None else merge_traced(returns, rest))
 
     def _insert(self, grid: OccupancyGrid, first: int, end: int) -> None:
         """Keyframes ``first .. end`` into ``grid`` at their current poses."""
+        if first >= end:
+            return  # most scans: no new keyframe (and the graph's poses not gathered)
         poses = self.slam.graph.poses
         weight = self.slam.config.map_keyframe_weight
         for kf in self.slam.keyframes[first:end]:
@@ -272,6 +296,7 @@ class MappingTask:
         self._last_pose_s: float | None = None
         self._state_scans = 0  # scans in the trajectory of the last state file
         self.scan_seconds: collections.deque[float] = collections.deque(maxlen=TIMING_WINDOW)
+        self._timed_scans = 0
         self.resume = resume
         self.relocalisation_config = relocalisation or RelocaliseConfig()
         self.relocalisation_attempts = 0
@@ -389,17 +414,17 @@ class MappingTask:
             self.state.counters["slam_wild_pose"] += 1
             return False
         odom = np.asarray(self.estimator.ekf.odom_pose, dtype=np.float64)
+        angles = scan_angles(scan)
         if self._gated(scan.stamp_s, odom):
             # not matched, but into the local grid and the live map all the same (at the
             # fused pose): the navigator sees free space as soon as at the full scan rate
             self.state.counters["slam_scans_skipped"] += 1
-            angles = scan_angles(scan)
             self.slam.add_unmatched(predicted, ranges, angles, self.laser_pose)
             self.keeper.add_scan(predicted, ranges, angles, self.laser_pose)
             self._after_scan(scan.stamp_s)
             return False
         try:
-            outcome = self.slam.process(scan.stamp_s, ranges, scan_angles(scan), self.laser_pose)
+            outcome = self.slam.process(scan.stamp_s, ranges, angles, self.laser_pose)
         # a bad scan (or a wild pose from faulty encoders) must not stop the daemon
         except (ValueError, np.linalg.LinAlgError, MemoryError) as exc:
             self.state.counters["slam_errors"] += 1
@@ -412,7 +437,13 @@ class MappingTask:
         rebuilding = self.keeper.rebuilding
         self.keeper.update(outcome)
         if not outcome.keyframe:
-            self.keeper.add_scan(outcome.pose, ranges, scan_angles(scan), self.laser_pose)
+            self.keeper.add_scan(
+                outcome.pose,
+                ranges,
+                angles,
+                self.laser_pose,
+                returns=self.slam.returns_traced_at(outcome.pose),
+            )
         self._gate_pose, self._gate_stamp_s = odom, scan.stamp_s
         if self.keeper.rebuilding and not rebuilding and self.events is not None:
             self.events.emit(
@@ -457,7 +488,8 @@ class MappingTask:
         micros = math.ceil(seconds * 1e6)
         counters["slam_scan_max_us"] = max(counters["slam_scan_max_us"], micros)
         counters["slam_scans_over_25ms"] += int(seconds > SLOW_SCAN_S)
-        if len(self.scan_seconds) % 100 == 0 or counters["slam_scans"] % 100 == 0:
+        self._timed_scans += 1
+        if self._timed_scans % P95_EVERY == 0:
             p95 = float(np.percentile(np.fromiter(self.scan_seconds, float), 95))
             counters["slam_scan_p95_us"] = math.ceil(p95 * 1e6)
 
