@@ -51,7 +51,13 @@ def default_config(log_format: str, resolution_m: float = 0.05) -> SlamConfig:
     grid = GridConfig(resolution_m=resolution_m)
     if log_format == "carmen":
         return SlamConfig(
-            grid=grid,
+            # the 10 % hit share within 0.5 m of the laser (GridConfig.hit_min_share), as in
+            # the daemon's live map: on mit-csail 0.0329 +- 0.0285 m against 0.0452 +-
+            # 0.1090 m with any hit counted (the log's last turn-around then drifts 0.56 m
+            # and its closures are refused); shares 0.1-0.2 within 0.5-2 m all give
+            # 0.033-0.034 m. Not in the URG profile: there it took the 40 m duct's end
+            # error from 0.065 to 0.26 m
+            grid=dataclasses.replace(grid, hit_min_share=0.1),
             matcher=MatcherConfig(normal_spacing_radius=2.5),  # 0.5 deg beams out to 15 m
             max_range_m=15.0,
             loop_every_keyframes=5,
