@@ -27,9 +27,9 @@ the path centring read by bilinear interpolation.
 Three builders:
 
 - ``GlobalCostmap``: the static layer from the SLAM grid (``OccupancyGrid.trinary``) plus the
-  hazard layer. It keeps its own copy of the trinary map and refreshes only the windows the
-  caller pastes (and the surroundings of new hazards), re-inflating each changed window
-  padded by the inflation radius; the distance transform is
+  hazard layer. It keeps its own copy of the trinary map and refreshes only what the
+  caller's pastes change (and the surroundings of new hazards), re-inflating the box of
+  the changed cells padded by the inflation radius; the distance transform is
   ``scipy.ndimage.distance_transform_edt`` over the padded window.
 - ``LocalCostmap``: a rolling window (``local_size_m``) of recent laser end points in the
   map frame, one averaged point per 1 cm voxel (repeated views average the ~1 cm laser
@@ -40,7 +40,9 @@ Three builders:
   cell centre to the nearest point (a k-d tree query, less half a voxel), and the costmap
   answers exact point queries (``clearance_exact``) anywhere in the window: a 0.25 m
   duct measures 0.25 m, not "5 or 6 cells". ``scan_end_points`` turns a scan into those
-  points, averaging neighbouring beams where the range is continuous.
+  points, averaging neighbouring beams where the range is continuous. The navigator
+  feeds it a scan every ``local_update_period_s`` (5 Hz, ROS's local costmap rate) and
+  rebuilds it at once when a hazard is marked.
 - ``DrivenFloor``: cells the footprint has covered or the arm's floor sensor has seen;
   the only floor the robot may back up over (the arm senses holes only ahead).
 - ``HazardLayer``: holes, bars and bump contacts as lethal discs in the map frame. The
