@@ -621,9 +621,7 @@ class SimWorld:
             # one stops against them (its bumper closed, which ``bumper_pressed`` says), and
             # its sensor still looks up at the duct's ceiling there, not into nothing (a
             # "no signal" reading the interlock would take for a broken wire)
-            ceiling_m, reach_margin_m = geometry.ceiling_height_near(
-                x, y, self.robot.arm.length_m
-            )
+            ceiling_m, reach_margin_m = geometry.ceiling_height_near(x, y, self.robot.arm.length_m)
             margin_m = min(margin_m, reach_margin_m)
             if math.isnan(ceiling_m):
                 return None, margin_m
