@@ -163,23 +163,6 @@ def test_ceiling_sensor_sees_the_ceiling_or_a_bar() -> None:
     assert sim.ceiling_range_m() == pytest.approx(0.2 - sensor_m)
 
 
-def test_a_tip_past_a_wall_reads_the_ceiling_there_and_no_signal_only_far_out() -> None:
-    """The arm swept into the wall of a 0.30 m duct (the simulated tip passes through
-    walls): the bumper is closed and the ceiling sensor still sees the duct's ceiling,
-    not "no signal"; a tip farther than the arm's length from every duct reads None."""
-    world = load_world(WORLDS / "straight.toml")
-    sim = make_sim(dataclasses.replace(world, start=StartPose(0.5, 0.06, 0.0)))  # near a wall
-    sensor_m = ROBOT.arm.ceiling_sensor_height_m
-    sim.arm_angle_rad = math.pi / 2  # across the duct: the tip beyond the wall
-    x, y = sim.arm_tip_xy()
-    assert not sim.geometry.in_interior(x, y)
-    assert sim.bumper_pressed()
-    assert sim.ceiling_range_m() == pytest.approx(0.30 - sensor_m)
-    far = make_sim(dataclasses.replace(world, start=StartPose(0.5, 0.0, 0.0)))
-    far.pose = Pose2D(0.5, 3.0, 0.0)  # far outside every duct
-    assert far.ceiling_range_m() is None
-
-
 def test_the_arm_tip_touches_the_wall_before_the_body() -> None:
     sim = make_sim("hazard_wall")
     sim.set_wheel_command(0.1, 0.1)
@@ -280,18 +263,8 @@ def _ceiling_as_first_written(sim: SimWorld, x: float, y: float) -> float | None
 
     sensor_m = sim.robot.arm.ceiling_sensor_height_m
     ceiling_m = float(sim.geometry.ceiling_height_at(x, y))
-    if math.isnan(ceiling_m):  # past a wall: the ceiling of the ducts within the arm's length
-        point = shapely.Point(x, y)
-        near = [
-            h
-            for polygon, h in zip(
-                sim.geometry.duct_polygons, sim.geometry.duct_heights_m, strict=True
-            )
-            if polygon.distance(point) <= sim.robot.arm.length_m
-        ]
-        if not near:
-            return None
-        ceiling_m = float(max(near))
+    if math.isnan(ceiling_m):
+        return None
     geometry = sim.geometry
     if len(geometry.bars):
         near = point_segment_distances(np.array([x]), np.array([y]), geometry.bars)[0]

@@ -250,15 +250,6 @@ class WorldGeometry:
             heights[~self.in_interior(px, py)] = np.nan
         return heights.reshape(x_arr.shape)
 
-    def ceiling_height_near(self, x: float, y: float, reach_m: float) -> tuple[float, float]:
-        """The highest ceiling of the ducts within ``reach_m`` of a point that is not in
-        the interior (NaN if none), and how far the point is from any duct's entering or
-        leaving that reach (where the answer can change)."""
-        distances = shapely.distance(self._duct_array, shapely.Point(x, y)).astype(np.float64)
-        near = distances <= reach_m
-        height = float(self.duct_heights_m[near].max()) if near.any() else math.nan
-        return height, float(np.abs(distances - reach_m).min())
-
     def bump_polygons_taller_than(self, height_m: float) -> list[Polygon]:
         return [polygon for polygon, h in self.bumps if h > height_m]
 

@@ -590,8 +590,7 @@ class SimWorld:
         return height_m - max(under_m, default=0.0)
 
     def ceiling_range_m(self) -> float | None:
-        """Ceiling sensor up to the ceiling, or to a bar above the tip; past a wall the
-        ceiling of the ducts within the arm's length; None farther out.
+        """Ceiling sensor up to the ceiling, or to a bar above the tip; None outside.
 
         The answer changes only across a duct's edge (a box's, with boxes) or where a
         bar above comes within the beam's radius: it is kept while the tip stays nearer
@@ -617,14 +616,7 @@ class SimWorld:
                 margin_m = float(np.abs(near[self._bars_above] - CEILING_BEAM_RADIUS_M).min())
         ceiling_m = float(geometry.ceiling_height_at(x, y))
         if math.isnan(ceiling_m):
-            # the tip is past a wall: the simulated arm passes through walls where the real
-            # one stops against them (its bumper closed, which ``bumper_pressed`` says), and
-            # its sensor still looks up at the duct's ceiling there, not into nothing (a
-            # "no signal" reading the interlock would take for a broken wire)
-            ceiling_m, reach_margin_m = geometry.ceiling_height_near(x, y, self.robot.arm.length_m)
-            margin_m = min(margin_m, reach_margin_m)
-            if math.isnan(ceiling_m):
-                return None, margin_m
+            return None, margin_m
         if near is not None:
             above = (near <= CEILING_BEAM_RADIUS_M) & self._bars_above
             if above.any():
