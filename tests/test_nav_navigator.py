@@ -252,8 +252,8 @@ def test_a_head_on_contact_spans_the_duct_but_never_floor_already_driven() -> No
 
 def test_the_local_costmap_takes_a_scan_at_its_update_rate() -> None:
     """Scans every 0.1 s with a 0.2 s update period: every other one is due, also when
-    they arrive a few milliseconds early; a period of 0 takes every scan."""
-    nav = navigator_in_corridor()
+    they arrive a few milliseconds early; a period of 0 (the default) takes every scan."""
+    nav = navigator_in_corridor(local_update_period_s=0.2)
     due = []
     for k in range(8):
         now = 0.1 * k - (0.004 if k % 3 == 0 else 0.0)  # some scans a little early
@@ -261,14 +261,14 @@ def test_the_local_costmap_takes_a_scan_at_its_update_rate() -> None:
         if due[-1]:
             nav.add_scan(now, scan_of(0.6), (0.5, 0.0))
     assert due == [True, False, True, False, True, False, True, False]
-    every = navigator_in_corridor(local_update_period_s=0.0)
+    every = navigator_in_corridor()  # the default: every scan
     assert every.scan_due(0.0)
     every.add_scan(0.0, scan_of(0.6), (0.5, 0.0))
     assert every.scan_due(0.05)
 
 
 def test_a_hazard_is_in_the_follower_grid_at_the_next_step_without_a_scan() -> None:
-    nav = navigator_in_corridor()
+    nav = navigator_in_corridor(local_update_period_s=0.2)
     nav.add_scan(0.0, scan_of(0.6), (0.5, 0.0))
     local = nav.local.costmap
     assert local is not None

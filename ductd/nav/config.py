@@ -56,13 +56,14 @@ class NavConfig(BaseModel):
         ),
     )
     local_update_period_s: float = Field(
-        0.2,
+        0.0,
         ge=0.0,
         le=2.0,
         description=(
-            "the local costmap takes the newest scan at most this often (5 Hz, as ROS's "
-            "local costmap updates; the path follower still runs on every control step "
-            "against it); 0: every scan"
+            "the local costmap takes the newest scan at most this often (the path "
+            "follower still runs on every control step against it); 0: every scan. 0.2 "
+            "(5 Hz, ROS's local costmap rate) saves 1 % of a core, but l_bend's return "
+            "then reversed into the bend's wall"
         ),
     )
     local_history_s: float = Field(
