@@ -88,7 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     pace = sim.add_mutually_exclusive_group()
     pace.add_argument("--time-scale", type=float, help="simulated seconds per wall second")
     pace.add_argument("--fast-forward", action="store_true", help="as fast as possible")
-    sim.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    sim.add_argument(
+        "--duration",
+        type=float,
+        help="stop after this many simulated seconds (a mission: when before --timeout)",
+    )
     sim.add_argument("--seed", type=int, help="random seed (default: the sim config's)")
     sim.add_argument("--quiet", action="store_true", help="no progress lines")
     sim.add_argument(
@@ -347,7 +351,7 @@ def _mission(args: argparse.Namespace) -> int:
             zenoh_path,
             shutdown,
             backend=backend,
-            duration_s=args.timeout,
+            duration_s=mission_time_limit_s(args.timeout, args.duration),
             progress=None if args.quiet else print_progress,
             progress_every_s=5.0,
             mission=options,
@@ -365,6 +369,12 @@ def _mission(args: argparse.Namespace) -> int:
     print(f"ductd sim: {figures.line()}", flush=True)
     print(f"ductd sim: wrote {out_dir}/ (report.json, map.png, trajectory.csv, ...)", flush=True)
     return 0 if figures.outcome == "complete" else 1
+
+
+def mission_time_limit_s(timeout_s: float, duration_s: float | None) -> float:
+    """A simulated mission ends at ``--timeout``, or at ``--duration`` when that is sooner
+    (both simulated seconds)."""
+    return timeout_s if duration_s is None else min(timeout_s, duration_s)
 
 
 def resume_for_run(args: argparse.Namespace, runs: Path) -> ResumePoint | None:

@@ -243,3 +243,21 @@ def test_ductctl_drive_from_the_keyboard(zenoh_files: tuple[Path, Path]) -> None
     assert received[-1] == (0.0, 0.0)  # space, then the stop on quitting
     forward_at = received.index((0.08, 0.0))
     assert received.index((0.0, 0.8)) > forward_at
+
+
+def test_a_mission_stops_at_its_duration(short_tmp: Path, zenoh_files: tuple[Path, Path]) -> None:
+    """``ductd sim --duration 4`` (a mission, fast-forward) ends after 4 simulated seconds
+    with the time limit as its outcome, its run folder written, and exits non-zero (not
+    complete)."""
+    daemon_cfg, _ = zenoh_files
+    out = short_tmp / "run"
+    command = [
+        sys.executable, "-m", "ductd.cli", "sim", "--world", str(WORLDS / "straight.toml"),
+        "--config", str(CONFIGS / "robot.toml"), "--zenoh", str(daemon_cfg),
+        "--duration", "4", "--out", str(out), "--no-record", "--quiet",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stdout + done.stderr
+    report = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    assert report["outcome"] == "timeout"
+    assert 3.9 <= report["sim_time_s"] <= 4.5
