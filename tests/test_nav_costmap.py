@@ -279,6 +279,20 @@ def test_local_clearing_keeps_the_robots_surroundings_and_the_hazards() -> None:
     assert costmap.clearance_exact([[0.5, 0.0]])[0] == 0.0  # the hazard is still there
 
 
+def test_the_local_window_remembers_a_wall_behind_a_robot_that_drove_off() -> None:
+    """The end wall behind a robot that starts at a dead end, drives 2.5 m away and
+    backs all the way into the corner again: the 240 degree scanner never sees it on
+    the way back, so the local map must still hold it when the robot gets there (it
+    turns there: the wall is what the rear swings towards)."""
+    local = LocalCostmap(CONFIG, HazardLayer())
+    end_wall = np.column_stack([np.full(31, -0.15), np.linspace(-0.15, 0.15, 31)])
+    local.add_points(0.0, end_wall, (0.0, 0.0))
+    for k, x in enumerate(np.arange(0.1, 2.51, 0.1)):  # side walls ahead, as it goes
+        local.add_points(1.0 + k, wall_points(0.15, x, x + 2.0), (x, 0.0))
+    costmap = local.build((0.0, 0.0))  # back at the corner, before any new scan
+    assert costmap.clearance_exact([[0.0, 0.0]])[0] == pytest.approx(0.15, abs=0.006)
+
+
 def test_local_points_move_with_the_map_frame() -> None:
     """A loop closure moves the map frame: the kept walls move rigidly with it."""
     local = LocalCostmap(CONFIG, HazardLayer())

@@ -226,6 +226,31 @@ def test_config_refuses_unknown_keys_and_bad_values() -> None:
     assert robot.circumscribed_radius_m == pytest.approx(math.hypot(0.11, 0.08))
 
 
+@pytest.mark.parametrize(
+    ("yaw", "command", "is_wall"),
+    [
+        (0.8, (0.0, 1.0), True),  # turning in place, a rear corner at the wall
+        (0.8, (0.05, 0.0), False),  # driving straight on: something ahead
+        (0.0, (0.0, 1.0), False),  # turning, but the body 7 cm from both walls
+    ],
+)
+def test_a_contact_met_turning_with_the_body_at_a_wall_is_that_wall(
+    yaw: float, command: tuple[float, float], is_wall: bool
+) -> None:
+    """A turn in a 0.30 m duct sweeps the body within millimetres of the walls (some
+    behind the scanner): a bumper contact then, the arm tip in mid-duct, is the body at
+    a wall and marks nothing. Driving straight on, or with the body well clear of the
+    walls, the same contact is something the laser does not see: a disc at the tip."""
+    nav = navigator_in_corridor(width_m=0.3)
+    pose = (0.5, 0.0, yaw)
+    nav.step(0.0, pose, (0.0, 0.0), scan_of(0.3))
+    nav.follower.reset_motion(command)
+    marked = nav.report_arm(0.1, (0.62, 0.0), floor_range_m=0.03, bumper_pressed=True)
+    assert (marked == []) == is_wall
+    if not is_wall:
+        assert [h.kind for h in marked][:1] == ["contact"]
+
+
 def test_a_head_on_contact_spans_the_duct_but_never_floor_already_driven() -> None:
     """Driving on into something the laser does not see: marked wall to wall. Coming back
     down the same duct, a contact ahead lies on floor the body has been over, where
@@ -252,7 +277,7 @@ def test_a_head_on_contact_spans_the_duct_but_never_floor_already_driven() -> No
 
 def test_the_local_costmap_takes_a_scan_at_its_update_rate() -> None:
     """Scans every 0.1 s with a 0.2 s update period: every other one is due, also when
-    they arrive a few milliseconds early; a period of 0 (the default) takes every scan."""
+    they arrive a few milliseconds early; a period of 0 takes every scan."""
     nav = navigator_in_corridor(local_update_period_s=0.2)
     due = []
     for k in range(8):
@@ -261,7 +286,7 @@ def test_the_local_costmap_takes_a_scan_at_its_update_rate() -> None:
         if due[-1]:
             nav.add_scan(now, scan_of(0.6), (0.5, 0.0))
     assert due == [True, False, True, False, True, False, True, False]
-    every = navigator_in_corridor()  # the default: every scan
+    every = navigator_in_corridor(local_update_period_s=0.0)  # every scan
     assert every.scan_due(0.0)
     every.add_scan(0.0, scan_of(0.6), (0.5, 0.0))
     assert every.scan_due(0.05)

@@ -41,10 +41,15 @@ class NavConfig(BaseModel):
         0.025, ge=0.01, le=0.10, description="local rolling-window costmap cell size"
     )
     local_size_m: float = Field(
-        3.0,
+        6.0,
         ge=1.0,
         le=12.0,
-        description="side of the rolling window of laser points kept around the robot",
+        description=(
+            "side of the rolling window of laser points kept around the robot: the walls "
+            "behind it, which the 240 degree scanner never sees when it backs up, stay "
+            "known for 3 m of reversing (with 3 m, a robot backing 2 m down a dead-end "
+            "leg turned in the bend blind to the wall behind it)"
+        ),
     )
     local_grid_size_m: float = Field(
         0.9,
@@ -56,14 +61,13 @@ class NavConfig(BaseModel):
         ),
     )
     local_update_period_s: float = Field(
-        0.0,
+        0.2,
         ge=0.0,
         le=2.0,
         description=(
             "the local costmap takes the newest scan at most this often (the path "
             "follower still runs on every control step against it); 0: every scan. 0.2 "
-            "(5 Hz, ROS's local costmap rate) saves 1 % of a core, but l_bend's return "
-            "then reversed into the bend's wall"
+            "is ROS's local costmap rate, and a percent of a core less than every scan"
         ),
     )
     local_history_s: float = Field(

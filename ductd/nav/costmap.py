@@ -41,8 +41,9 @@ Three builders:
   answers exact point queries (``clearance_exact``) anywhere in the window: a 0.25 m
   duct measures 0.25 m, not "5 or 6 cells". ``scan_end_points`` turns a scan into those
   points, averaging neighbouring beams where the range is continuous. The navigator
-  feeds it every scan (or one every ``local_update_period_s``) and rebuilds it at once
-  when a hazard is marked.
+  feeds it a scan every ``local_update_period_s`` (5 Hz) and rebuilds it at once when a
+  hazard is marked. The window is wide (6 m) because the scanner never sees behind the
+  robot: walls it backed away from must still be there when it turns beside them.
 - ``DrivenFloor``: cells the footprint has covered or the arm's floor sensor has seen;
   the only floor the robot may back up over (the arm senses holes only ahead).
 - ``HazardLayer``: holes, bars and bump contacts as lethal discs in the map frame. The

@@ -55,7 +55,7 @@ import numpy.typing as npt
 
 from ..slam.se2 import transform_points
 from .config import NavConfig
-from .controller import Command, PathFollower, wrap
+from .controller import Command, PathFollower, footprint_clearance, wrap
 from .costmap import (
     COST_INSCRIBED,
     COST_LETHAL,
@@ -306,7 +306,7 @@ class Navigator:
         ):
             found += self._mark_obstacle(now_s, "bar", tip_xy)
         if bumper_pressed:
-            if self.contact_is_wall(tip_xy):
+            if self.contact_is_wall(tip_xy) or self.contact_is_body_at_wall():
                 self._wall_contact_s = now_s
             else:
                 found += self._mark_obstacle(now_s, "contact", tip_xy)
@@ -348,6 +348,23 @@ class Navigator:
             stop = int(np.argmax(wall)) if wall.any() else len(line)
             keep.extend(line[:stop])
         return [(float(x), float(y)) for x, y in keep]
+
+    def contact_is_body_at_wall(self) -> bool:
+        """Whether a bumper contact met while turning or backing (not driving straight on)
+        is the body against a wall the laser sees: the footprint at the pose is within
+        ``wall_contact_explain_m`` of a laser point. A turn in a tight duct sweeps the
+        body within millimetres of the walls, some of them behind the scanner; a disc
+        marked at the tip then (wherever the arm points) can close the duct the robot
+        came by, the way home."""
+        costmap = self.local.costmap
+        if self._pose is None or costmap is None:
+            return False
+        v, w = self.follower.last_command
+        if v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S:
+            return False
+        pose = np.array([self._pose], dtype=np.float64)
+        clearance = float(footprint_clearance(costmap, pose, self.follower.perimeter)[0])
+        return clearance <= self.config.wall_contact_explain_m
 
     def contact_is_wall(self, tip_xy: tuple[float, float]) -> bool:
         """Whether a bumper contact at the tip is a wall the laser sees: a recent laser
