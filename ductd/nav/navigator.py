@@ -322,9 +322,7 @@ class Navigator:
         turn or a manoeuvre at a tight corner the arm also touches walls the laser points
         do not quite explain): otherwise it stays a disc at the tip. So does anything on
         a line across the duct that the robot's body has crossed before."""
-        v, w = self.follower.last_command
-        head_on = v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S
-        span = self.config.contact_spans_duct and (kind != "contact" or head_on)
+        span = self.config.contact_spans_duct and (kind != "contact" or self._driving_on())
         spots = self._across_duct(tip_xy) if span else [tip_xy]
         if len(spots) > 1 and self.footprint_floor.contains(np.array(spots)).any():
             # the robot's body has crossed that line before (coming back through a duct
@@ -349,6 +347,12 @@ class Navigator:
             keep.extend(line[:stop])
         return [(float(x), float(y)) for x, y in keep]
 
+    def _driving_on(self) -> bool:
+        """Whether the last command drove straight on (forward, at most
+        ``CONTACT_SPAN_MAX_TURN_RAD_S`` of turn): a contact then is something ahead."""
+        v, w = self.follower.last_command
+        return v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S
+
     def contact_is_body_at_wall(self) -> bool:
         """Whether a bumper contact met while turning or backing (not driving straight on)
         is the body against a wall the laser sees: the footprint at the pose is within
@@ -357,10 +361,7 @@ class Navigator:
         marked at the tip then (wherever the arm points) can close the duct the robot
         came by, the way home."""
         costmap = self.local.costmap
-        if self._pose is None or costmap is None:
-            return False
-        v, w = self.follower.last_command
-        if v > 0.0 and abs(w) <= CONTACT_SPAN_MAX_TURN_RAD_S:
+        if self._pose is None or costmap is None or self._driving_on():
             return False
         pose = np.array([self._pose], dtype=np.float64)
         clearance = float(footprint_clearance(costmap, pose, self.follower.perimeter)[0])
