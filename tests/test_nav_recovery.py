@@ -5,9 +5,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from ductd.nav.config import NavConfig
-from ductd.nav.controller import rollout, wrap
+from ductd.nav.controller import (
+    backing_clearance,
+    footprint_clearance,
+    footprint_perimeter,
+    rollout,
+    wrap,
+)
 from ductd.nav.costmap import HazardLayer, LocalCostmap
 from ductd.nav.recovery import (
     DONE,
@@ -103,3 +110,35 @@ def test_the_sequence_escalates_and_is_bounded_and_clearing_keeps_hazards() -> N
     assert len(hazards) == 1  # never cleared
     kept = local.points()
     assert len(kept) and (np.hypot(*kept.T) <= 0.6 + 1e-9).all()
+
+
+def _line(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    n = max(2, round(math.hypot(x1 - x0, y1 - y0) / 0.004))
+    return np.column_stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)])
+
+
+@pytest.mark.parametrize(
+    ("walls", "backs"),
+    [
+        # a side wall 3 mm into the right edge (in the estimate), nothing behind
+        ([(-0.04, -0.077, 0.10, -0.077)], True),
+        # the same, and a wall across the duct 1.5 cm behind the rear edge
+        ([(-0.04, -0.077, 0.10, -0.077), (-0.125, -0.2, -0.125, 0.2)], False),
+        # a wall closing in towards the back: it touches the rear corner
+        ([(-0.115, -0.079, 0.20, -0.10)], False),
+    ],
+)
+def test_backing_slides_along_a_touching_side_wall_only(
+    walls: list[tuple[float, float, float, float]], backs: bool
+) -> None:
+    """Backing straight: a side touching a wall (the smallest clearance 0) may slide back
+    along it; something behind, or a wall closing in towards the back, still stops it."""
+    local = LocalCostmap(CONFIG, HazardLayer())
+    local.add_points(0.0, np.vstack([_line(*w) for w in walls]), (0.0, 0.0))
+    costmap = local.build((0.0, 0.0))
+    pose = (0.0, 0.0, 0.0)
+    poses = rollout(pose, -0.03, 0.0, np.arange(1, 6) * 0.1)
+    perimeter = footprint_perimeter(CONFIG)
+    assert footprint_clearance(costmap, np.array([pose]), perimeter)[0] < 0.006
+    clearance = backing_clearance(costmap, pose, poses, perimeter, CONFIG.collision_margin_m)
+    assert (clearance >= CONFIG.collision_margin_m) == backs

@@ -125,16 +125,45 @@ def footprint_perimeter(config: NavConfig, step_m: float = PERIMETER_STEP_M) -> 
 
 
 def footprint_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray) -> FloatArray:
-    """Smallest perimeter clearance of the footprint at each pose (rows x, y, yaw)."""
+    """Smallest perimeter clearance of the footprint at each pose (rows x, y, yaw).
+    Interpolation cannot resolve the last millimetres before a line of laser points (a
+    footprint edge could pass through it): a sample in a cell holding a point touches."""
+    return np.asarray(_sample_clearance(local, poses, perimeter).min(axis=1), dtype=np.float64)
+
+
+def backing_clearance(
+    local: Costmap,
+    pose: tuple[float, float, float],
+    poses: FloatArray,
+    perimeter: FloatArray,
+    margin_m: float,
+) -> float:
+    """Smallest clearance over straight backing ``poses`` from ``pose``, of the footprint
+    samples that can run into something: all of them, except side samples ahead of the
+    rear corners that already touch (within ``margin_m`` at ``pose``) and get no closer
+    (by ``ESCAPE_BACKSLIDE_M``). Those slide along the wall they touch, sweeping no new
+    floor: judged by the smallest clearance alone, a body touching a side wall (or a
+    few millimetres into it, in the estimate) could never back away along it. A wall
+    that closes in towards the back reaches the rear corner first, which is judged as
+    any other sample, and so is the rear edge."""
+    here = _sample_clearance(local, np.array([pose]), perimeter)[0]
+    along = _sample_clearance(local, poses, perimeter)
+    rear = perimeter[:, 0].min()
+    side = np.abs(perimeter[:, 1]) >= np.abs(perimeter[:, 1]).max() - 1e-9
+    sliding = side & (perimeter[:, 0] > rear + 1e-9) & (here < margin_m)
+    sliding &= along.min(axis=0) >= here - ESCAPE_BACKSLIDE_M
+    judged = along[:, ~sliding]
+    return float(judged.min()) if judged.size else math.inf
+
+
+def _sample_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray) -> FloatArray:
+    """``footprint_clearance`` per perimeter sample: (poses, samples)."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     px, py = perimeter[:, 0], perimeter[:, 1]
     wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
     wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
-    pts = np.column_stack([wx.ravel(), wy.ravel()])
-    # interpolation cannot resolve the last millimetres before a line of laser points (a
-    # footprint edge could pass through it): a sample in a cell holding a point touches
-    d = local.body_clearance(pts)
-    return np.asarray(d.reshape(len(poses), len(px)).min(axis=1), dtype=np.float64)
+    d = local.body_clearance(np.column_stack([wx.ravel(), wy.ravel()]))
+    return np.asarray(d.reshape(len(poses), len(px)), dtype=np.float64)
 
 
 def rollout(

@@ -8,7 +8,8 @@
   (radius hypot(front, half width) = 0.136 m) is clear of the local costmap, else it
   fails at once with the measured clearance.
 - ``DeadEndRecovery`` (the seed paper's): retract the sweeping arm (and wait for it), back
-  up ``backup_distance_m`` while the rolled-out footprint stays clear, then turn
+  up ``backup_distance_m`` while the rolled-out footprint stays clear (a side already
+  touching a wall may slide back along it: ``backing_clearance``), then turn
   ``turn_rad`` (pi by default) in place if the swept circle allows, the arm still
   retracted; ``turn_rad=0`` makes it a plain back-up.
 - ``clear_obstacles``: empties the local obstacle layer (the laser points) beyond 0.6 m of
@@ -30,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import NavConfig
-from .controller import footprint_clearance, footprint_perimeter, rollout, wrap
+from .controller import backing_clearance, footprint_perimeter, rollout, wrap
 from .costmap import Costmap, LocalCostmap
 
 Pose = tuple[float, float, float]
@@ -171,9 +172,10 @@ class DeadEndRecovery:
                         0.0, 0.0, "retract", FAILED, "no local costmap to back up on"
                     )
                 times = np.arange(1, 6) * 0.1
-                ahead = footprint_clearance(
-                    local, rollout(pose, v, 0.0, times), self.perimeter
-                ).min()
+                poses = rollout(pose, v, 0.0, times)
+                ahead = backing_clearance(
+                    local, pose, poses, self.perimeter, cfg.collision_margin_m
+                )
                 if ahead < cfg.collision_margin_m:
                     if moved > 0.0:
                         self._enter("turn", now_s, pose)  # backed up as far as it goes
