@@ -11,8 +11,9 @@ from pydantic import ValidationError
 from ductd.config import RobotConfig
 from ductd.nav.config import NavConfig
 from ductd.nav.controller import rollout
-from ductd.nav.costmap import MapPatch
+from ductd.nav.costmap import MapPatch, nearest_traversable
 from ductd.nav.navigator import Navigator
+from ductd.nav.planner import GOAL_TOO_CLOSE
 from ductd.slam.grid import OccupancyGrid
 
 from .test_nav_costmap import IX0, IY0, RES, corridor, wall_points
@@ -306,3 +307,39 @@ def test_a_hazard_is_in_the_follower_grid_at_the_next_step_without_a_scan() -> N
     rebuilt = nav.local.costmap
     assert rebuilt is not None and rebuilt is not local and not nav.local.hazards_changed
     assert rebuilt.clearance_at(ahead)[0] < 0.05  # the bump is in it
+
+
+def test_walls_the_local_costmap_forgot_are_taken_from_the_map() -> None:
+    """The map holds the corridor's walls (one-cell rows at y = +-0.3); without laser
+    points near them (a recovery cleared them, or they were seen too long ago) the
+    manoeuvre and escape checks read them from the map, half a cell nearer; once a scan
+    shows them again, the laser points alone count."""
+    nav = navigator_in_corridor(0.6)
+    nav.step(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), wall_points(0.5, -0.5, 2.5))  # far walls only
+    forgotten = nav._forgotten_wall_clearance(np.array([[0.5, 0.0], [0.5, 0.2]]))
+    wall_row_centre = 0.3 + RES / 2  # the first cell outside the free rows
+    # the nearest cell centre is half a cell along x from the query points
+    assert forgotten[0] == pytest.approx(math.hypot(wall_row_centre, RES / 2) - RES / 2)
+    assert forgotten[1] == pytest.approx(math.hypot(wall_row_centre - 0.2, RES / 2) - RES / 2)
+    nav.step(0.2, (0.0, 0.0, 0.0), (0.0, 0.0), scan_of(0.6))
+    assert np.isinf(nav._forgotten_wall_clearance(np.array([[0.5, 0.0]]))).all()
+
+
+def test_a_goal_the_map_moves_to_a_wall_fails_with_the_reason() -> None:
+    """A loop closure moves the map under an accepted goal: the goal ends up within the
+    inscribed radius of a wall, and the navigator fails it with ``GOAL_TOO_CLOSE``; the
+    nearest traversable cell is accepted and reached."""
+    nav = navigator_in_corridor(0.6)
+    assert nav.set_goal(1.5, 0.2).accepted
+    shifted = MapPatch(IX0, IY0 - 1, RES, corridor(0.6))  # the walls 5 cm lower
+    nav.update_map(shifted, 0.0)
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 30.0)
+    assert outputs[-1].status == "failed"
+    assert GOAL_TOO_CLOSE in outputs[-1].reason
+    costmap = nav.global_map.costmap()
+    assert costmap is not None
+    near = nearest_traversable(costmap, (1.5, 0.2), 0.3)
+    assert near is not None and math.hypot(near[0] - 1.5, near[1] - 0.2) <= 0.1
+    assert nav.set_goal(float(near[0]), float(near[1])).accepted
+    pose, outputs = run(nav, pose, 60.0)
+    assert outputs[-1].status == "succeeded"

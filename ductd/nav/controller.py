@@ -30,7 +30,13 @@ Each ``PathFollower.compute`` call (one control cycle) does, on the current path
    - next to the goal, if it lies nearly on the heading line: creep straight onto it;
    - whenever the above ends blocked: an *escape* (``escape.find_escape``), the turn in
      place and short straight leg (backwards only over driven floor) that fits and ends
-     nearest the target, carried out to its end unless it blocks in turn.
+     nearest the target, carried out to its end unless it blocks in turn; and when no
+     escape helps, a *manoeuvre* (``manoeuvre.find_manoeuvre``): a search over position
+     and heading for the partial turns and short legs that reach the path
+     ``MANOEUVRE_AHEAD_M`` on (a mitred bend too narrow for any turn in place), judged
+     by the exact clearance to the laser points and kept to space seen or driven; its
+     steps are carried out one after the other, each dropped (and the rest with it)
+     when the motion ahead would come nearer an obstacle than the search allowed.
 5. Speed: peak ``max_speed_m_s``, reduced on tight arcs (turn-rate limit), with the heading
    error, near obstacles (body clearance below ``slow_clearance_m``) and near the goal.
 6. Safety: the commanded arc is rolled out for ``collision_horizon_s`` and the footprint's
@@ -56,7 +62,8 @@ import numpy.typing as npt
 
 from .config import NavConfig
 from .costmap import Costmap
-from .escape import Escape, find_escape
+from .escape import ESCAPE_STEP_M, MAX_LEG_M, Escape, find_escape
+from .manoeuvre import find_manoeuvre, footprint_min
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -81,6 +88,30 @@ ESCAPE_TIMEOUT_S = 20.0
 ESCAPE_BACKSLIDE_M = 0.002
 #: An escape's straight leg ends this close to its length.
 ESCAPE_LEG_DONE_M = 0.005
+#: A manoeuvre (``manoeuvre.py``, when no escape helps) aims this far along the path ...
+MANOEUVRE_AHEAD_M = 0.45
+#: ... and is not searched for a target nearer than this, nor away from a bend: where the
+#: path from this far behind the progress point to the target turns less than this (the
+#: directions measured over a few centimetres).
+MANOEUVRE_MIN_M = 0.1
+MANOEUVRE_BEND_BEHIND_M = 0.15
+MANOEUVRE_MIN_BEND_RAD = 0.6
+MANOEUVRE_MIN_SKEW_RAD = 0.15
+MANOEUVRE_DIRECTION_M = 0.05
+#: A manoeuvre's turn ends this close to its heading; its legs are checked this far ahead.
+MANOEUVRE_YAW_TOL_RAD = 0.03
+MANOEUVRE_CHECK_AHEAD_M = 0.03
+#: The clearances a manoeuvre's search tries to keep, largest first (the laser points'
+#: scatter at a bend's corner takes a centimetre off what the walls leave) ...
+MANOEUVRE_MARGINS_M = (0.012, 0.006, 0.003)
+#: ... its steps keep that much less, and after a failed search the next waits this long.
+MANOEUVRE_SLACK_M = 0.002
+MANOEUVRE_RETRY_S = 2.0
+#: A manoeuvre rounds a bend: no heading of it is farther than this from the start's
+#: (turning round in a duct too narrow for it is backing to a turning spot instead).
+MANOEUVRE_MAX_TURN_RAD = 2.0
+#: A manoeuvre not done in this long is dropped.
+MANOEUVRE_TIMEOUT_S = 60.0
 
 MODES = ("idle", "follow", "reverse", "rotate", "unwind", "align", "arrived", "blocked")
 
@@ -239,6 +270,20 @@ class PathFollower:
         self._escape_leg_from: tuple[float, float] | None = None
         self._escape_s = 0.0
         self._escape_clear = -math.inf  # best body clearance seen during the escape
+        self._manoeuvre: list[Escape] = []  # a manoeuvre's steps after the current one
+        self._in_manoeuvre = False  # the escape is a manoeuvre's step
+        self._manoeuvre_margin_m = 0.0  # the steps keep this much clearance
+        self._manoeuvre_retry_s = -math.inf  # no search before (a failed one was made)
+        self._clock_s = 0.0  # the sum of the cycles' dt (the follower's own clock)
+        self._unwinding = False  # the manoeuvre's turn was blocked: turning back
+        self._step_yaw0: float | None = None  # the heading the current step started from
+        self._map_clearance: Callable[[FloatArray], FloatArray] | None = None  # compute()'s
+        self._manoeuvre_since_s = 0.0  # when the manoeuvre under way was found
+        self._researched_s = -math.inf  # when a blocked manoeuvre was last searched anew
+        self._known: tuple[
+            Callable[[FloatArray], npt.NDArray[np.bool_]] | None,
+            Callable[[FloatArray], npt.NDArray[np.bool_]] | None,
+        ] = (None, None)  # compute()'s floor_known and space_known
 
     # -- the path ---------------------------------------------------------------------
 
@@ -333,12 +378,21 @@ class PathFollower:
         reverse_allowed: bool = True,
         turn_first: bool = False,
         floor_known: Callable[[FloatArray], npt.NDArray[np.bool_]] | None = None,
+        space_known: Callable[[FloatArray], npt.NDArray[np.bool_]] | None = None,
+        map_clearance: Callable[[FloatArray], FloatArray] | None = None,
     ) -> Command:
         """The command for this cycle (see the module docstring). ``reverse_allowed``
         False forbids backing up (the arm senses holes only ahead: the navigator allows it
         only over floor already driven). ``turn_first``: turn in place for any heading
         error above ``rotate_done_rad`` (the arm is against a wall: no arcs).
-        ``floor_known`` tells which points are driven floor: escapes may back over it."""
+        ``floor_known`` tells which points are driven floor: escapes may back over it.
+        ``space_known`` tells which points were seen or driven: a manoeuvre keeps the
+        footprint there (all points, without it); ``map_clearance`` is the distance to
+        walls the map holds but the local costmap does not (forgotten ones): manoeuvres
+        keep clear of those too."""
+        self._map_clearance = map_clearance
+        self._known = (floor_known, space_known)
+        self._clock_s += max(dt_s, 0.0)
         if self.escape is not None and local is not None and len(self.path):
             command = self._run_escape(pose, dt_s, local)
             if command is not None:
@@ -350,24 +404,258 @@ class PathFollower:
             local,
             pose,
             self._escape_target(pose),
-            lambda costmap, poses: footprint_clearance(costmap, poses, self.perimeter),
+            self._escape_clearance(pose),
             turn_margin_m=self.config.collision_margin_m + self.config.rotate_margin_m,
             leg_margin_m=self.config.collision_margin_m,
             rear_m=self.config.footprint_rear_m,
             half_width_m=self.config.footprint_half_width_m,
             floor_known=floor_known,
         )
+        manoeuvre = False
         if escape is None:
-            return command
+            steps = self._find_manoeuvre(pose, local, floor_known, space_known)
+            if not steps:
+                return command
+            escape, self._manoeuvre, manoeuvre = steps[0], steps[1:], True
+            self._manoeuvre_since_s = self._clock_s
+        self._start_escape(escape, manoeuvre)
+        return self._run_escape(pose, dt_s, local) or command
+
+    def _start_escape(self, escape: Escape, manoeuvre: bool = False) -> None:
         self.escape, self._escape_leg_from, self._escape_s = escape, None, 0.0
         self._escape_clear = -math.inf
-        return self._run_escape(pose, dt_s, local) or command
+        self._in_manoeuvre = manoeuvre
+        self._unwinding = False
+        self._step_yaw0 = None
+
+    @property
+    def in_manoeuvre(self) -> bool:
+        """Whether a manoeuvre is under way (its turns and legs make little net progress:
+        the navigator's progress check waits for it, at most ``MANOEUVRE_TIMEOUT_S``)."""
+        return self.escape is not None and self._in_manoeuvre
 
     def drop_escape(self) -> None:
         self.escape = None
         self._escape_leg_from = None
+        self._manoeuvre = []
+        self._in_manoeuvre = False
+        self._unwinding = False
         if self.mode in ("rotate", "reverse"):
             self.mode = "follow"
+
+    def _run_manoeuvre_step(
+        self, pose: tuple[float, float, float], dt_s: float, local: Costmap
+    ) -> Command | None:
+        """The next command of a manoeuvre's step (``_run_escape``'s counterpart), every
+        footprint judged by the exact clearance the search used: the step is dropped (and
+        the rest of the manoeuvre with it) when the motion ahead comes nearer than
+        the margin the search kept (less ``MANOEUVRE_SLACK_M``) to an obstacle without
+        moving away from it."""
+        cfg = self.config
+        step = self.escape
+        assert step is not None
+        if self._step_yaw0 is None:
+            self._step_yaw0 = pose[2]
+        if self._unwinding:
+            reason = f"manoeuvre blocked: turning back to {step.yaw_rad:.2f} rad"
+        else:
+            reason = f"manoeuvre: {step.describe()} ({len(self._manoeuvre)} more)"
+        clearance = self._obstacle_clearance(local)
+        here = float(footprint_min(clearance, np.array([pose]), self.perimeter)[0])
+
+        def safe(poses: FloatArray) -> bool:
+            ahead = float(footprint_min(clearance, poses, self.perimeter).min())
+            return ahead >= self._manoeuvre_margin_m or ahead > here + ESCAPE_STEP_M
+
+        if self._escape_leg_from is None:
+            error = wrap(step.yaw_rad - pose[2])
+            if abs(error) > MANOEUVRE_YAW_TOL_RAD:
+                reach = math.copysign(min(abs(error), TURN_CONTINUE_RAD), error)
+                n = max(2, math.ceil(abs(reach) / 0.05) + 1)
+                yaws = pose[2] + np.linspace(0.0, reach, n)
+                poses = np.column_stack([np.full(n, pose[0]), np.full(n, pose[1]), yaws])
+                if not self._unwinding and not safe(poses[1:]):
+                    return self._research(pose, dt_s, local) or self._unwind(pose, dt_s, local)
+                turn = self._turn(error, "rotate", dt_s)
+                return Command(turn.v_m_s, turn.w_rad_s, turn.mode, reason)
+            self._escape_leg_from = (pose[0], pose[1])
+        start = self._escape_leg_from
+        left = abs(step.leg_m) - math.hypot(pose[0] - start[0], pose[1] - start[1])
+        if left <= ESCAPE_LEG_DONE_M:
+            if self._manoeuvre:  # the manoeuvre's next step
+                self._start_escape(self._manoeuvre.pop(0), manoeuvre=True)
+                return self._run_manoeuvre_step(pose, dt_s, local)
+            if self._unwinding:
+                self._manoeuvre_retry_s = self._clock_s + MANOEUVRE_RETRY_S
+            self.drop_escape()
+            return None
+        sign = -1.0 if step.leg_m < 0 else 1.0
+        top = cfg.reverse_speed_m_s if sign < 0 else cfg.max_speed_m_s
+        speed = min(cfg.min_speed_m_s + 0.5 * left, top)
+        look = np.linspace(0.005, min(left, MANOEUVRE_CHECK_AHEAD_M), 4)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        poses = np.column_stack(
+            [pose[0] + sign * c * look, pose[1] + sign * s * look, np.full(len(look), pose[2])]
+        )
+        if not safe(poses):
+            self._manoeuvre_retry_s = self._clock_s + MANOEUVRE_RETRY_S
+            self.drop_escape()
+            return None
+        mode = "reverse" if sign < 0 else "follow"
+        out = self._out(sign * speed, 0.0, mode, dt_s)
+        self.mode = mode
+        return Command(out.v_m_s, out.w_rad_s, mode, reason)
+
+    def _escape_clearance(
+        self, pose: tuple[float, float, float]
+    ) -> Callable[[Costmap, FloatArray], FloatArray]:
+        """The footprint clearance an escape is searched with: the local costmap's, and
+        the distance to the walls only the map still holds when one lies within an
+        escape's reach (a recovery's clearing, or the local history, dropped them: an
+        escape backing into them would hit the wall behind)."""
+        extra = self._map_clearance
+        reach = self.config.circumscribed_radius_m + MAX_LEG_M + self.config.local_resolution_m
+        if extra is None or float(extra(np.array([pose[:2]]))[0]) > reach:
+            return lambda costmap, poses: footprint_clearance(costmap, poses, self.perimeter)
+
+        def both(costmap: Costmap, poses: FloatArray) -> FloatArray:
+            near = footprint_clearance(costmap, poses, self.perimeter)
+            return np.minimum(near, footprint_min(extra, poses, self.perimeter))
+
+        return both
+
+    def _obstacle_clearance(self, local: Costmap) -> Callable[[FloatArray], FloatArray]:
+        """Exact clearance at points for manoeuvres: to the local costmap's laser points
+        and hazards, and to the walls only the map still holds (``map_clearance``)."""
+        extra = self._map_clearance
+        if extra is None:
+            return local.clearance_exact
+
+        def both(xy: FloatArray) -> FloatArray:
+            return np.minimum(local.clearance_exact(xy), extra(xy))
+
+        return both
+
+    def _research(
+        self, pose: tuple[float, float, float], dt_s: float, local: Costmap
+    ) -> Command | None:
+        """A manoeuvre's turn is blocked (new laser points nearer than the search saw): a
+        new search from here, with what the laser shows now; its first command, or None
+        when it finds nothing. At most one per cycle: the new manoeuvre's first turn may
+        be as blocked (the search reads the clearance interpolated, this check exactly)."""
+        if self._researched_s == self._clock_s:
+            return None
+        self._researched_s = self._clock_s
+        since = self._manoeuvre_since_s
+        steps = self._find_manoeuvre(pose, local, *self._known, retry=True)
+        if not steps:
+            return None
+        self._manoeuvre = steps[1:]
+        self._start_escape(steps[0], manoeuvre=True)
+        self._manoeuvre_since_s = since  # the timeout counts from the first search
+        return self._run_manoeuvre_step(pose, dt_s, local)
+
+    def _unwind(
+        self, pose: tuple[float, float, float], dt_s: float, local: Costmap
+    ) -> Command | None:
+        """A manoeuvre's turn is blocked half-way (new laser points nearer than the search
+        saw): drop the rest and turn back to the heading the turn started from (swept by
+        the body just now, so clear whatever the new points say); no new search for
+        ``MANOEUVRE_RETRY_S`` after that. Left half-turned across a narrow duct, the robot
+        could neither follow nor back."""
+        back = self._step_yaw0 if self._step_yaw0 is not None else pose[2]
+        self._manoeuvre = []
+        self._start_escape(Escape(back, 0.0, (pose[0], pose[1]), 0.0), manoeuvre=True)
+        self._unwinding = True
+        self._step_yaw0 = back
+        return self._run_manoeuvre_step(pose, dt_s, local)
+
+    def _find_manoeuvre(
+        self,
+        pose: tuple[float, float, float],
+        local: Costmap,
+        floor_known: Callable[[FloatArray], npt.NDArray[np.bool_]] | None,
+        space_known: Callable[[FloatArray], npt.NDArray[np.bool_]] | None,
+        retry: bool = False,
+    ) -> list[Escape] | None:
+        """Turns and legs (``manoeuvre.find_manoeuvre``) to the path point
+        ``MANOEUVRE_AHEAD_M`` on, facing along the path there (the goal, in any heading
+        unless one is required, when it is nearer). The search keeps the largest of
+        ``MANOEUVRE_MARGINS_M`` it can; the steps are then carried out keeping that
+        margin less ``MANOEUVRE_SLACK_M``. After a failed search none is made for
+        ``MANOEUVRE_RETRY_S`` (``retry``: a blocked manoeuvre's new search is)."""
+        if self._clock_s < self._manoeuvre_retry_s and not retry:
+            return None
+        target = self._manoeuvre_target(pose, local)
+        if target is None:
+            return None
+        cfg = self.config
+        xy, yaw = target
+        for margin_m in MANOEUVRE_MARGINS_M:
+            steps = find_manoeuvre(
+                self._obstacle_clearance(local),
+                pose,
+                xy,
+                yaw,
+                self.perimeter,
+                margin_m=margin_m,
+                rear_m=cfg.footprint_rear_m,
+                half_width_m=cfg.footprint_half_width_m,
+                bounds_xy=local.exact_bounds_xy,
+                floor_known=floor_known,
+                space_known=space_known,
+                max_turn_rad=MANOEUVRE_MAX_TURN_RAD,
+            )
+            if steps:
+                self._manoeuvre_margin_m = margin_m - MANOEUVRE_SLACK_M
+                return steps
+        self._manoeuvre_retry_s = self._clock_s + MANOEUVRE_RETRY_S
+        return None
+
+    def _manoeuvre_target(
+        self, pose: tuple[float, float, float], local: Costmap
+    ) -> tuple[tuple[float, float], float | None] | None:
+        """See ``_find_manoeuvre``: the target point and heading; None away from a bend
+        (the path from ``MANOEUVRE_BEND_BEHIND_M`` behind the progress point to the target
+        turns less than ``MANOEUVRE_MIN_BEND_RAD``) unless the robot is skewed to the path
+        (by ``MANOEUVRE_MIN_SKEW_RAD`` to 90 degrees: in a narrow duct it can then neither
+        drive on nor turn straight), or when the target would be nearer than
+        ``MANOEUVRE_MIN_M``."""
+        if len(self.path) < 2:
+            return None
+        i = max(self.index, 0)
+        x0, y0, x1, y1 = local.exact_bounds_xy or local.bounds_xy
+        inset = self.config.circumscribed_radius_m + local.resolution_m
+        last = len(self.path) - 1
+        j = i
+        while (
+            j < last
+            and self._arc[j + 1] - self._arc[i] <= MANOEUVRE_AHEAD_M
+            and x0 + inset <= self.path[j + 1, 0] <= x1 - inset
+            and y0 + inset <= self.path[j + 1, 1] <= y1 - inset
+        ):
+            j += 1
+        xy = (float(self.path[j, 0]), float(self.path[j, 1]))
+        if math.hypot(xy[0] - pose[0], xy[1] - pose[1]) < MANOEUVRE_MIN_M:
+            return None
+        behind = self._direction_at(self._arc[i] - MANOEUVRE_BEND_BEHIND_M)
+        ahead = self._direction_at(self._arc[j] - 2 * MANOEUVRE_DIRECTION_M)
+        skew = abs(wrap(pose[2] - self._direction_at(self._arc[i])))
+        bend = abs(wrap(ahead - behind)) >= MANOEUVRE_MIN_BEND_RAD
+        if not bend and not MANOEUVRE_MIN_SKEW_RAD <= skew <= math.pi / 2:
+            return None  # no bend, not skewed: backing, replanning and recovery do the rest
+        if j == last:  # the goal: any heading unless one is required
+            return xy, self.goal_yaw if self.heading_required else None
+        d = self.path[j + 1] - self.path[j]
+        return xy, math.atan2(d[1], d[0])
+
+    def _direction_at(self, arc_m: float) -> float:
+        """The path's direction (rad) over ``MANOEUVRE_DIRECTION_M`` from ``arc_m`` on."""
+        last = len(self.path) - 1
+        a = min(int(np.searchsorted(self._arc, max(arc_m, 0.0))), last - 1)
+        b = max(min(int(np.searchsorted(self._arc, arc_m + MANOEUVRE_DIRECTION_M)), last), a + 1)
+        d = self.path[b] - self.path[a]
+        return math.atan2(float(d[1]), float(d[0]))
 
     def _escape_target(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         """The goal when it is near, else the lookahead point on the path."""
@@ -386,10 +674,16 @@ class PathFollower:
         escape = self.escape
         assert escape is not None
         self._escape_s += max(dt_s, 0.0)
-        reason = f"escape: {escape.describe()}"
         if self._escape_s > ESCAPE_TIMEOUT_S:
             self.drop_escape()
             return None
+        if self._in_manoeuvre:
+            if self._clock_s - self._manoeuvre_since_s > MANOEUVRE_TIMEOUT_S:
+                self._manoeuvre_retry_s = self._clock_s + MANOEUVRE_RETRY_S
+                self.drop_escape()
+                return None
+            return self._run_manoeuvre_step(pose, dt_s, local)
+        reason = f"escape: {escape.describe()}"
         # closer to the points than the margin (leaving a contact): the manoeuvre was
         # searched footprint by footprint; it goes on while the clearance keeps growing
         here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])

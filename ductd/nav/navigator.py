@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import cKDTree
 
 from ..slam.se2 import transform_points
 from .config import NavConfig
@@ -111,6 +112,10 @@ TURN_SPOT_HOLD_S = 20.0
 REVERSE_CHECK_M = 0.25
 #: After the arm touched a wall, the follower turns to face the path this long.
 WALL_CONTACT_TURN_S = 2.0
+#: A wall cell of the map with no local laser point this near is one the local costmap
+#: forgot (``_forgotten_wall_clearance``); farther than a cell and the map's and the laser
+#: points' offsets (a few centimetres), so a wall both hold is never counted twice.
+FORGOTTEN_WALL_M = 0.15
 #: After a "blocked" from the follower, replan at most this often.
 BLOCKED_REPLAN_S = 1.0
 #: A scan this much early for the local costmap's update period still counts (a third of
@@ -173,6 +178,8 @@ class Navigator:
         self._hazard_revision = self.hazards.revision
         self._new_scan = False
         self._local_scan_s = -math.inf  # when the local costmap last took a scan
+        # the map's walls the local costmap forgot, per (global, local) costmap revision
+        self._forgotten: tuple[tuple[int, int], cKDTree | None] | None = None
         self._arm = ARM_SWEEP
         self._arm_since_s = -math.inf
         self._map_read_s = -math.inf
@@ -537,6 +544,8 @@ class Navigator:
             self._reverse_allowed(pose),
             turn_first=touching,
             floor_known=self.driven.contains,
+            space_known=self._space_known,
+            map_clearance=self._forgotten_wall_clearance,
         )
         if command.mode == "arrived":
             self.status = "succeeded"
@@ -547,12 +556,47 @@ class Navigator:
             self._last_blocked_replan_s = now_s
             if not (command.needs_turn and self._turn_spot_detour(now_s, pose)):
                 self._next_replan_s = -math.inf  # replan next step
-        if self.progress.stuck(now_s, pose[:2]):
+        # a manoeuvre's turns and short legs make little net progress: judged after it
+        if not self.follower.in_manoeuvre and self.progress.stuck(now_s, pose[:2]):
             return self._begin_recovery(now_s, pose)
         v, w, arm = self._arm_gate(now_s, command)
         self.status = "following"
         reason = command.reason or self.reason
         return self._output(v, w, reason, replanned=replanned, mode=command.mode, arm=arm)
+
+    def _space_known(self, xy: FloatArray) -> npt.NDArray[np.bool_]:
+        """Which points were driven, or lie in cells of the global costmap the laser saw."""
+        known = np.asarray(self.driven.contains(xy), dtype=bool)
+        gmap = self.global_map.costmap()
+        if gmap is not None:
+            known |= gmap.cost_at(xy) != COST_UNKNOWN
+        return known
+
+    def _forgotten_wall_clearance(self, xy: FloatArray) -> FloatArray:
+        """Distance from points (n, 2) to the global costmap's wall cells near the robot
+        that the local costmap holds no laser point near (``FORGOTTEN_WALL_M``: seen
+        longer ago than its history, or from outside its window), less half a cell (the
+        wall may lie anywhere in it); inf where there are none."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        gmap, local = self.global_map.costmap(), self.local.costmap
+        if gmap is None or local is None or self._pose is None:
+            return np.full(len(pts), np.inf)
+        key = (gmap.revision, local.revision)
+        if self._forgotten is None or self._forgotten[0] != key:
+            walls = gmap.clearance_m if gmap.wall_clearance_m is None else gmap.wall_clearance_m
+            rows, cols = np.nonzero(walls <= 0.0)
+            centres = gmap.centres_of(rows, cols)
+            half = self.config.local_size_m / 2.0
+            near = (np.abs(centres - np.asarray(self._pose[:2])) <= half).all(axis=1)
+            centres = centres[near]
+            if len(centres):
+                centres = centres[self.local.nearest_point_m(centres) > FORGOTTEN_WALL_M]
+            self._forgotten = (key, cKDTree(centres) if len(centres) else None)
+        tree = self._forgotten[1]
+        if tree is None:
+            return np.full(len(pts), np.inf)
+        d, _ = tree.query(pts, k=1)
+        return np.maximum(np.asarray(d, dtype=np.float64) - gmap.resolution_m / 2.0, 0.0)
 
     def _reverse_allowed(self, pose: Pose) -> bool:
         """Backing up is allowed where the floor behind the robot, along the path, was

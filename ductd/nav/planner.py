@@ -239,6 +239,10 @@ def _walk_tree(pred: npt.NDArray[np.int32], start: int, goal: int) -> IntArray:
     return np.asarray(nodes, dtype=np.intp)
 
 
+#: ``goal_problem``'s words for a goal within the inscribed radius of a wall or hazard.
+GOAL_TOO_CLOSE = "too close to a wall or hazard"
+
+
 def goal_problem(costmap: Costmap, goal_xy: npt.ArrayLike, allow_unknown: bool) -> str:
     """Why a goal cannot be planned to ("" if it can)."""
     goal = np.asarray(goal_xy, dtype=np.float64).reshape(-1)[:2]
@@ -253,11 +257,7 @@ def goal_problem(costmap: Costmap, goal_xy: npt.ArrayLike, allow_unknown: bool) 
         return f"goal {where} is in unknown space"
     if COST_INSCRIBED <= cost < COST_UNKNOWN:
         clearance = float(costmap.clearance_at(goal)[0])
-        what = (
-            "inside an obstacle or hazard"
-            if cost > COST_INSCRIBED
-            else "too close to a wall or hazard"
-        )
+        what = "inside an obstacle or hazard" if cost > COST_INSCRIBED else GOAL_TOO_CLOSE
         return f"goal {where} is {what} (lethal cost, clearance {clearance:.2f} m)"
     return ""
 
