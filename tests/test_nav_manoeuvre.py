@@ -8,6 +8,7 @@ inside it, clear of its walls.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -83,6 +84,38 @@ def carry_out(
             poses.append((x + d * math.cos(yaw), y + d * math.sin(yaw), yaw))
         x, y = x + step.leg_m * math.cos(yaw), y + step.leg_m * math.sin(yaw)
     return poses
+
+
+def drive(
+    follower: PathFollower,
+    pose: tuple[float, float, float],
+    local_at: Callable[[float, float], LocalCostmap],
+    floor_known: Callable[[np.ndarray], np.ndarray],
+    interior: Polygon,
+) -> tuple[tuple[float, float, float], str, float, bool]:
+    """Closed loop on unicycle kinematics at 10 Hz, the local costmap rebuilt around the
+    robot every cycle, until the follower arrives (at most 300 s): the final pose, the
+    last mode, the smallest true clearance met and whether a manoeuvre was made."""
+    x, y, yaw = pose
+    dt = 0.1
+    worst = math.inf
+    manoeuvred = False
+    mode = ""
+    for _ in range(3000):
+        local = local_at(x, y)
+        command = follower.compute(
+            (x, y, yaw), follower.last_command, dt, local.costmap, floor_known=floor_known
+        )
+        manoeuvred |= command.reason.startswith("manoeuvre")
+        mode = command.mode
+        if mode == "arrived":
+            break
+        v, w = command.v_m_s, command.w_rad_s
+        x += v * dt * math.cos(yaw + 0.5 * w * dt)
+        y += v * dt * math.sin(yaw + 0.5 * w * dt)
+        yaw += w * dt
+        worst = min(worst, true_clearance(interior, (x, y, yaw)))
+    return (x, y, yaw), mode, worst, manoeuvred
 
 
 def plan(
@@ -202,25 +235,11 @@ def test_the_follower_rounds_the_bend() -> None:
 
     follower = PathFollower(CONFIG)
     follower.set_path(path)
-    x, y, yaw = -0.6, 0.0, 0.0
-    dt = 0.1
-    worst = math.inf
-    manoeuvred = False
-    for _ in range(3000):
-        local = bend_local(width, (x, y))
-        command = follower.compute(
-            (x, y, yaw), follower.last_command, dt, local.costmap, floor_known=driven
-        )
-        manoeuvred |= command.reason.startswith("manoeuvre")
-        if command.mode == "arrived":
-            break
-        v, w = command.v_m_s, command.w_rad_s
-        x += v * dt * math.cos(yaw + 0.5 * w * dt)
-        y += v * dt * math.sin(yaw + 0.5 * w * dt)
-        yaw += w * dt
-        worst = min(worst, true_clearance(interior, (x, y, yaw)))
-    assert command.mode == "arrived"
-    assert math.hypot(x - 0.0, y - 0.6) <= CONFIG.xy_goal_tolerance_m + 0.01
+    end, mode, worst, manoeuvred = drive(
+        follower, (-0.6, 0.0, 0.0), lambda x, y: bend_local(width, (x, y)), driven, interior
+    )
+    assert mode == "arrived"
+    assert math.hypot(end[0] - 0.0, end[1] - 0.6) <= CONFIG.xy_goal_tolerance_m + 0.01
     assert manoeuvred
     assert worst > 0.0
 
@@ -237,31 +256,22 @@ def test_skewed_in_a_narrow_duct_the_follower_straightens_up() -> None:
     path = np.column_stack([np.linspace(-0.4, 0.8, 49), np.zeros(49)])
     follower = PathFollower(CONFIG)
     follower.set_path(path)
-    x, y, yaw = 0.0, 0.0, 0.35
-    assert true_clearance(interior, (x, y, yaw)) < 0.015
-    dt = 0.1
-    worst = math.inf
-    manoeuvred = False
-    for _ in range(3000):
+    assert true_clearance(interior, (0.0, 0.0, 0.35)) < 0.015
+
+    def local_at(x: float, y: float) -> LocalCostmap:
         local = LocalCostmap(CONFIG, HazardLayer())
         local.add_points(0.0, points, (x, y))
         local.build((x, y))
-        command = follower.compute(
-            (x, y, yaw),
-            follower.last_command,
-            dt,
-            local.costmap,
-            floor_known=lambda p: np.asarray(p[:, 0] <= 0.0, dtype=bool),
-        )
-        manoeuvred |= command.reason.startswith("manoeuvre")
-        if command.mode == "arrived":
-            break
-        v, w = command.v_m_s, command.w_rad_s
-        x += v * dt * math.cos(yaw + 0.5 * w * dt)
-        y += v * dt * math.sin(yaw + 0.5 * w * dt)
-        yaw += w * dt
-        worst = min(worst, true_clearance(interior, (x, y, yaw)))
-    assert command.mode == "arrived"
-    assert math.hypot(x - 0.8, y) <= CONFIG.xy_goal_tolerance_m + 0.01
+        return local
+
+    end, mode, worst, manoeuvred = drive(
+        follower,
+        (0.0, 0.0, 0.35),
+        local_at,
+        lambda p: np.asarray(p[:, 0] <= 0.0, dtype=bool),
+        interior,
+    )
+    assert mode == "arrived"
+    assert math.hypot(end[0] - 0.8, end[1]) <= CONFIG.xy_goal_tolerance_m + 0.01
     assert manoeuvred
     assert worst > 0.0
