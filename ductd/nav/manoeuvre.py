@@ -116,15 +116,13 @@ class ClearanceField:
         self.ny = max(2, math.ceil((y1 - y0) / cell_m))
         cx = x0 + cell_m * np.arange(self.nx)
         cy = y0 + cell_m * np.arange(self.ny)
-        centres = np.column_stack([np.tile(cx, self.ny), np.repeat(cy, self.nx)])
-        self.values = np.asarray(clearance_xy(centres), dtype=np.float64).reshape(self.ny, self.nx)
+        self.samples = np.column_stack([np.tile(cx, self.ny), np.repeat(cy, self.nx)])
+        clearance = np.asarray(clearance_xy(self.samples), dtype=np.float64)
+        self.values = clearance.reshape(self.ny, self.nx)
 
     def forget_unknown(self, known_xy: Callable[[FloatArray], BoolArray]) -> None:
         """Clearance 0 at the samples where ``known_xy`` is False (nothing known there)."""
-        cx = self.origin[0] + self.cell_m * np.arange(self.nx)
-        cy = self.origin[1] + self.cell_m * np.arange(self.ny)
-        centres = np.column_stack([np.tile(cx, self.ny), np.repeat(cy, self.nx)])
-        known = np.asarray(known_xy(centres), dtype=bool).reshape(self.ny, self.nx)
+        known = np.asarray(known_xy(self.samples), dtype=bool).reshape(self.ny, self.nx)
         self.values = np.where(known, self.values, 0.0)
 
     def at(self, xy: FloatArray) -> FloatArray:
