@@ -61,7 +61,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .config import NavConfig
-from .costmap import Costmap
+from .costmap import Costmap, place_at_poses
 from .escape import ESCAPE_STEP_M, MAX_LEG_M, Escape, find_escape
 from .manoeuvre import find_manoeuvre, footprint_min
 
@@ -189,12 +189,8 @@ def backing_clearance(
 
 def _sample_clearance(local: Costmap, poses: FloatArray, perimeter: FloatArray) -> FloatArray:
     """``footprint_clearance`` per perimeter sample: (poses, samples)."""
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    px, py = perimeter[:, 0], perimeter[:, 1]
-    wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
-    wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
-    d = local.body_clearance(np.column_stack([wx.ravel(), wy.ravel()]))
-    return np.asarray(d.reshape(len(poses), len(px)), dtype=np.float64)
+    d = local.body_clearance(place_at_poses(poses, perimeter))
+    return np.asarray(d.reshape(len(poses), len(perimeter)), dtype=np.float64)
 
 
 def rollout(

@@ -768,6 +768,16 @@ def place_lattice(pose: tuple[float, float, float], lattice: FloatArray) -> Floa
     return np.column_stack([pose[0] + c * bx - s * by, pose[1] + s * bx + c * by])
 
 
+def place_at_poses(poses: FloatArray, body_xy: FloatArray) -> FloatArray:
+    """Base_link points (m, 2) at each of ``poses`` (n, 3), in the map frame: (n * m, 2),
+    pose by pose (``place_lattice`` for many poses at once)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    px, py = body_xy[:, 0], body_xy[:, 1]
+    wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
+    wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
+    return np.column_stack([wx.ravel(), wy.ravel()])
+
+
 class DrivenFloor:
     """Floor known to hold the robot: cells its footprint has covered and cells the arm's
     floor sensor has seen (map frame, ``resolution_m`` cells in a set). The arm senses

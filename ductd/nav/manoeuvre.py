@@ -43,6 +43,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from .costmap import place_at_poses
 from .escape import Escape
 
 FloatArray = npt.NDArray[np.float64]
@@ -142,12 +143,8 @@ def footprint_min(
     clearance_xy: Callable[[FloatArray], FloatArray], poses: FloatArray, perimeter: FloatArray
 ) -> FloatArray:
     """Smallest clearance over the footprint's perimeter samples at each pose (n, 3)."""
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    px, py = perimeter[:, 0], perimeter[:, 1]
-    wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
-    wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
-    d = clearance_xy(np.column_stack([wx.ravel(), wy.ravel()]))
-    return np.asarray(d, dtype=np.float64).reshape(len(poses), len(px)).min(axis=1)
+    d = clearance_xy(place_at_poses(poses, perimeter))
+    return np.asarray(d, dtype=np.float64).reshape(len(poses), len(perimeter)).min(axis=1)
 
 
 def find_manoeuvre(
