@@ -49,6 +49,34 @@ def test_a_return_that_keeps_failing_ends_in_the_away_alarm() -> None:
     assert b.handle(fsm.Resume(9.0)) == [] and b.state == State.ALARM
 
 
+def test_a_recovery_that_does_not_fit_carries_on_until_none_is_left() -> None:
+    b = Behaviour()
+    b.handle(fsm.Start(0.0))
+    for k in range(b.config.max_recoveries):
+        for j in range(b.config.max_goal_failures):
+            b.handle(fsm.GoalChosen(k + 0.1 * j, 1.0, 0.0))
+            b.handle(fsm.NavFailed(k + 0.1 * j + 0.05, "too close to a wall"))
+        assert b.state == State.RECOVERY
+        actions = b.handle(fsm.ManoeuvreDone(k + 0.5, False, "cannot back up: obstacle behind"))
+        if k < b.config.max_recoveries - 1:
+            assert b.state == State.SNOOZE and fsm.ChooseGoal() in actions
+            assert "not possible here" in b.transitions[-1].reason
+    assert b.state == State.ALARM and b.alarm_kind == AlarmKind.STUCK
+    assert "recovery failed" in b.transitions[-1].reason
+
+
+def test_progress_gives_the_recoveries_back() -> None:
+    b = Behaviour()
+    b.handle(fsm.Start(0.0))
+    for k in range(3 * b.config.max_recoveries):
+        b.handle(fsm.GoalChosen(k, 1.0, 0.0))
+        b.handle(fsm.Stuck(k + 0.2, "no progress"))
+        b.handle(fsm.ManoeuvreDone(k + 0.4, False, "no room to turn"))
+        b.handle(fsm.GoalChosen(k + 0.5, 2.0, 0.0))
+        b.handle(fsm.NavSucceeded(k + 0.8))
+    assert b.state == State.SNOOZE
+
+
 def test_repeated_recoveries_end_in_the_stuck_alarm() -> None:
     b = Behaviour()
     b.handle(fsm.Start(0.0))

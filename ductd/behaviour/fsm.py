@@ -7,7 +7,9 @@ States
     navigate    driving to an exploration goal (or an operator's ``goto`` point)
     hole_area   a hole was found: it is marked, the branch is a dead end; the robot turns
                 away (the only motion allowed here) and then carries on with the stack
-    recovery    stuck: rotate recovery; dead end: retract the arm, back up, turn 180°
+    recovery    stuck: rotate recovery; dead end: retract the arm, back up, turn 180°;
+                a manoeuvre that does not fit is counted and the mission carries on,
+                until ``max_recoveries`` in a row have been used
     return      driving back to the start pose
     paused      the operator paused; ``resume`` goes back to what was interrupted
     done        terminal: the mission ended at home (or the operator stopped it there)
@@ -465,8 +467,13 @@ class Behaviour:
                 return self._alarm(e.t_s, AlarmKind.STUCK, f"cannot turn away: {e.why}")
             return self._snooze(e.t_s, "turned away from the hole")
         if self.state == State.RECOVERY:
-            if not e.ok:
+            if not e.ok and self._recoveries >= self.config.max_recoveries:
                 return self._alarm(e.t_s, AlarmKind.STUCK, f"recovery failed: {e.why}")
+            if not e.ok:
+                # the manoeuvre did not fit here (no room to back up or turn): the robot
+                # has not moved, so carry on with the next goal; the recovery still
+                # counts, and the next one that fails this way with none left is the alarm
+                return self._snooze(e.t_s, f"recovery not possible here ({e.why}); carrying on")
             return self._snooze(e.t_s, "recovered")
         return []
 
