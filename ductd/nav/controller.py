@@ -199,13 +199,16 @@ def rollout(
     """Poses (n, 3) reached under constant (v, w) from ``pose`` after ``times_s``."""
     x, y, yaw = pose
     t = np.asarray(times_s, dtype=np.float64)
-    th = yaw + w * t
+    out = np.empty((len(t), 3))
+    out[:, 2] = th = yaw + w * t
     if abs(w) < 1e-6:
-        return np.column_stack([x + v * t * math.cos(yaw), y + v * t * math.sin(yaw), th])
+        out[:, 0] = x + v * t * math.cos(yaw)
+        out[:, 1] = y + v * t * math.sin(yaw)
+        return out
     r = v / w
-    return np.column_stack(
-        [x + r * (np.sin(th) - math.sin(yaw)), y - r * (np.cos(th) - math.cos(yaw)), th]
-    )
+    out[:, 0] = x + r * (np.sin(th) - math.sin(yaw))
+    out[:, 1] = y - r * (np.cos(th) - math.cos(yaw))
+    return out
 
 
 def can_turn_in_place(
@@ -812,9 +815,7 @@ class PathFollower:
             )
         here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])
         speed = self._forward_speed(heading_error, remaining, here)
-        command = self._arc_motion(
-            pose, speed, tx, ty, dist, remaining, local, dt_s, "follow", here
-        )
+        command = self._arc_motion(pose, speed, tx, ty, dist, remaining, local, dt_s, "follow")
         if command.mode == "blocked" and abs(heading_error) > cfg.rotate_done_rad:
             # the arc does not fit (skewed in a narrow duct): straighten up on the spot
             centre = float(local.clearance_exact(np.array(pose[:2]))[0])
@@ -896,7 +897,6 @@ class PathFollower:
         local: Costmap,
         dt_s: float,
         mode: str,
-        here: float | None = None,
     ) -> Command:
         cfg = self.config
         curvature = 2.0 * ty / (dist * dist) if dist > 1e-6 else 0.0
@@ -910,17 +910,11 @@ class PathFollower:
         if abs(w) > cfg.max_turn_rate_rad_s:
             w = math.copysign(cfg.max_turn_rate_rad_s, w)
             v = w / curvature
-        if here is None:
-            here = float(footprint_clearance(local, np.array([pose]), self.perimeter)[0])
-        # the arc at full, half and quarter speed, rolled out together
-        scales = np.array([1.0, 0.5, 0.25])
-        n = len(self._rollout_times)
-        poses = np.vstack([rollout(pose, v * k, w * k, self._rollout_times) for k in scales])
-        ahead = (
-            footprint_clearance(local, poses, self.perimeter).reshape(len(scales), n).min(axis=1)
-        )
-        for k, clearance in zip(scales, ahead, strict=True):
-            if clearance >= cfg.collision_margin_m:
+        # the arc at full speed, else half, else quarter (each rolled out only when the
+        # faster one would come too near)
+        for k in (1.0, 0.5, 0.25):
+            poses = rollout(pose, v * k, w * k, self._rollout_times)
+            if footprint_clearance(local, poses, self.perimeter).min() >= cfg.collision_margin_m:
                 self.mode = mode
                 return self._out(v * k, w * k, mode, dt_s)
         return self._stop(

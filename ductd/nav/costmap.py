@@ -55,6 +55,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -88,6 +89,18 @@ HAZARD_KINDS = ("hole", "bar", "bump", "contact")
 VOXEL_M = 0.01
 #: Growth step of the global costmap's arrays, in cells (avoids a copy per pasted window).
 GROW_CELLS = 64
+#: ``maybe_within``'s grid has this many cells per reach (finer: a tighter test, more cells).
+NEAR_CELLS_PER_REACH = 8
+#: ... and gives up (every point may be near) beyond this many cells.
+NEAR_MAX_CELLS = 1 << 20
+#: A hazard disc farther than the cap plus this from a query's box is left out of it.
+HAZARD_REACH_SLACK_M = 0.001
+#: Exact clearance queries of at least this many points first leave out those certainly
+#: farther than the cap from every kept laser point (``maybe_within``): they come out at
+#: the cap anyway, and an overlay of the 6 m window on the global grid (14 000 cells) is
+#: mostly cells beyond the duct walls. Smaller queries (the dense local grid, the path
+#: centring) lie in the duct, where the test would leave nothing out.
+FAR_TEST_MIN_POINTS = 4096
 
 
 # --------------------------------------------------------------------------- the costmap
@@ -140,7 +153,7 @@ class Costmap:
 
     def contains_xy(self, xy: npt.ArrayLike) -> BoolArray:
         """Which points fall on a cell of this costmap (NaN never does)."""
-        rows, cols = self.cells_of(np.nan_to_num(np.asarray(xy, float), nan=-1e18))
+        rows, cols = self.cells_of(_nan_far(xy))
         return self.inside(rows, cols)
 
     def centres_of(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> FloatArray:
@@ -152,7 +165,7 @@ class Costmap:
 
     def cost_at(self, xy: npt.ArrayLike) -> UInt8Array:
         """Cost of the cell under each point; ``COST_UNKNOWN`` off the map."""
-        rows, cols = self.cells_of(np.nan_to_num(np.asarray(xy, float), nan=-1e18))
+        rows, cols = self.cells_of(_nan_far(xy))
         inside = self.inside(rows, cols)
         out = np.full(rows.shape, COST_UNKNOWN, dtype=np.uint8)
         out[inside] = self.cost[rows[inside], cols[inside]]
@@ -172,13 +185,15 @@ class Costmap:
         inv = 1.0 / self.resolution_m
         fx = pts[:, 0] * inv - (self.ix0 + 0.5)
         fy = pts[:, 1] * inv - (self.iy0 + 0.5)
-        with np.errstate(invalid="ignore"):
-            inside = (fx > -0.5) & (fx < nx - 0.5) & (fy > -0.5) & (fy < ny - 0.5)
-            fx = np.clip(fx, 0.0, nx - 1.0)
-            fy = np.clip(fy, 0.0, ny - 1.0)
-        if not inside.all():
-            fx[~inside] = 0.0
-            fy[~inside] = 0.0
+        inside = (fx > -0.5) & (fx < nx - 0.5) & (fy > -0.5) & (fy < ny - 0.5)
+        # clamped to the outer cell centres (in place: fx and fy are new arrays)
+        np.minimum(np.maximum(fx, 0.0, out=fx), nx - 1.0, out=fx)
+        np.minimum(np.maximum(fy, 0.0, out=fy), ny - 1.0, out=fy)
+        everywhere = bool(inside.all())
+        if not everywhere:
+            outside = ~inside
+            fx[outside] = 0.0  # NaN among them
+            fy[outside] = 0.0
         c0 = np.minimum(fx.astype(np.intp), nx - 2)
         r0 = np.minimum(fy.astype(np.intp), ny - 2)
         tx = fx - c0
@@ -187,7 +202,8 @@ class Costmap:
         i = r0 * nx + c0
         a, b, c, d = flat[i], flat[i + 1], flat[i + nx], flat[i + nx + 1]
         out = a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * (tx * ty)
-        out[~inside] = 0.0
+        if not everywhere:
+            out[outside] = 0.0
         return np.asarray(out, dtype=np.float64)
 
     def body_clearance(self, xy: npt.ArrayLike) -> FloatArray:
@@ -199,11 +215,21 @@ class Costmap:
         ny, nx = self.cost.shape
         cols = np.floor(pts[:, 0] / self.resolution_m).astype(np.intp) - self.ix0
         rows = np.floor(pts[:, 1] / self.resolution_m).astype(np.intp) - self.iy0
-        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
-        lethal = np.zeros(len(pts), dtype=bool)
-        lethal[inside] = self.cost[rows[inside], cols[inside]] == COST_LETHAL
+        # a cell off the map reads the border of ``_lethal_bordered`` (not lethal)
+        np.minimum(np.maximum(cols, -1, out=cols), nx, out=cols)
+        np.minimum(np.maximum(rows, -1, out=rows), ny, out=rows)
+        lethal = self._lethal_bordered.ravel()[(rows + 1) * (nx + 2) + (cols + 1)]
         d[lethal] = 0.0
         return d
+
+    @cached_property
+    def _lethal_bordered(self) -> BoolArray:
+        """``cost == COST_LETHAL`` with a border of False cells round it (for
+        ``body_clearance``; worked out once, as ``cost`` never changes)."""
+        ny, nx = self.cost.shape
+        mask = np.zeros((ny + 2, nx + 2), dtype=bool)
+        mask[1:-1, 1:-1] = self.cost == COST_LETHAL
+        return mask
 
     def clearance_exact(self, xy: npt.ArrayLike) -> FloatArray:
         """Exact clearance where the builder provides it (the local costmap), else the
@@ -213,11 +239,12 @@ class Costmap:
         if self.exact is None or self.exact_bounds_xy is None:
             return self.clearance_at(pts)
         x0, y0, x1, y1 = self.exact_bounds_xy
-        with np.errstate(invalid="ignore"):
-            inside = (pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)
+        inside = (pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)
+        if inside.all():
+            return np.array(self.exact(pts), dtype=np.float64)
         out = np.zeros(len(pts))
         if inside.any():
-            out[inside] = self.exact(pts[inside])
+            out[inside] = self.exact(rows_where(pts, inside))
         return out
 
     def lethal_mask(self) -> BoolArray:
@@ -228,6 +255,21 @@ class Costmap:
         if allow_unknown:
             return np.asarray((self.cost < COST_INSCRIBED) | (self.cost == COST_UNKNOWN), bool)
         return np.asarray(self.cost < COST_INSCRIBED, dtype=bool)
+
+
+def rows_where(xy: FloatArray, mask: BoolArray) -> FloatArray:
+    """``xy[mask]`` for points (n, 2): the same rows, several times faster (numpy's
+    boolean indexing copies rows of two one by one)."""
+    return np.compress(mask, xy, axis=0)
+
+
+def _nan_far(xy: npt.ArrayLike) -> FloatArray:
+    """``np.nan_to_num(xy, nan=-1e18)``: NaN far off any map (for cell look-ups), and the
+    points themselves, uncopied, when all are finite (the costly common case)."""
+    pts = np.asarray(xy, dtype=np.float64)
+    if np.isfinite(pts).all():
+        return pts
+    return np.nan_to_num(pts, nan=-1e18)
 
 
 def nearest_traversable(costmap: Costmap, xy: npt.ArrayLike, radius_m: float) -> FloatArray | None:
@@ -320,6 +362,51 @@ def _cost_layers(
     near_wall = wall <= config.inscribed_radius_m
     cost[unknown & ~near_wall] = COST_UNKNOWN
     return cost, clearance, wall
+
+
+# --------------------------------------------------------------------------- near points
+
+
+def maybe_within(query_xy: FloatArray, points_xy: FloatArray, reach_m: float) -> BoolArray:
+    """Which query points (n, 2) may lie within ``reach_m`` of one of ``points_xy`` (m, 2):
+    False only where every point is farther than ``reach_m`` by more than a cell of the
+    test's grid (``reach_m / NEAR_CELLS_PER_REACH``), so rounding never decides. Query
+    points that are not finite are always True (left to the exact computation).
+
+    The points are counted per cell of a grid over the query points' box, and each query
+    point sums the square of cells around its own (a summed-area table): O(cells + n + m)
+    instead of a search per point."""
+    finite = np.isfinite(query_xy[:, 0]) & np.isfinite(query_xy[:, 1])
+    if not finite.all():
+        near = ~finite
+        near[finite] = maybe_within(rows_where(query_xy, finite), points_xy, reach_m)
+        return near
+    if not len(query_xy) or not len(points_xy):
+        return np.zeros(len(query_xy), dtype=bool)
+    cell = reach_m / NEAR_CELLS_PER_REACH
+    # |p - q| <= reach_m + cell on an axis puts floor(p / cell) at most this many cells
+    # from floor(q / cell) (one more for the rounding of the divisions)
+    r = NEAR_CELLS_PER_REACH + 2
+    side = 2 * r + 1
+    # column by column: numpy is slow over rows of two
+    x0, y0 = float(query_xy[:, 0].min()), float(query_xy[:, 1].min())
+    qx = np.floor((query_xy[:, 0] - x0) / cell).astype(np.intp)
+    qy = np.floor((query_xy[:, 1] - y0) / cell).astype(np.intp)
+    nx, ny = int(qx.max()) + 1, int(qy.max()) + 1
+    width = nx + side
+    if width * (ny + side) > NEAR_MAX_CELLS:
+        return np.ones(len(query_xy), dtype=bool)
+    px = np.floor((points_xy[:, 0] - x0) / cell)
+    py = np.floor((points_xy[:, 1] - y0) / cell)
+    ok = (px >= -r) & (px < nx + r) & (py >= -r) & (py < ny + r)
+    # counts[1 + r + row, 1 + r + col]: a zero row and column in front, r cells of margin
+    counts = np.zeros((ny + side, width), dtype=np.int32)
+    counts[py[ok].astype(np.intp) + (r + 1), px[ok].astype(np.intp) + (r + 1)] = 1
+    table = counts.cumsum(axis=0).cumsum(axis=1).ravel()
+    # the square of side cells from the query point's cell - r (shifted: its own cell)
+    i = qy * width + qx
+    inside = table[i + side * width + side] - table[i + side] - table[i + side * width] + table[i]
+    return np.asarray(inside > 0, dtype=bool)
 
 
 # --------------------------------------------------------------------------- hazards
@@ -415,6 +502,39 @@ class HazardLayer:
         h = self._xyr
         d = np.hypot(pts[:, None, 0] - h[None, :, 0], pts[:, None, 1] - h[None, :, 1])
         return np.asarray(np.maximum(d - h[None, :, 2], 0.0).min(axis=1), dtype=np.float64)
+
+    def capped_distance_m(self, xy: npt.ArrayLike, cap_m: float) -> FloatArray:
+        """``np.minimum(distance_m(xy), cap_m)``, the same numbers, from the hazard discs
+        that may come within ``cap_m`` of the points' box only (a disc farther away gives
+        more than the cap), and for a large query (``FAR_TEST_MIN_POINTS``) only at the
+        points that one of them may come that near (``maybe_within``)."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        out = np.full(len(pts), cap_m)
+        if not len(self._hazards) or not len(pts):
+            return out
+        finite = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1])
+        if not finite.all():  # as distance_m makes them (NaN stays NaN)
+            out[~finite] = np.minimum(cap_m, self.distance_m(rows_where(pts, ~finite)))
+        fin = rows_where(pts, finite)
+        if not len(fin):
+            return out
+        h = self._xyr
+        reach = h[:, 2] + cap_m + HAZARD_REACH_SLACK_M
+        x, y = fin[:, 0], fin[:, 1]
+        near_box = (h[:, 0] + reach >= x.min()) & (h[:, 0] - reach <= x.max())
+        near_box &= (h[:, 1] + reach >= y.min()) & (h[:, 1] - reach <= y.max())
+        if not near_box.any():
+            return out
+        h = h[near_box]
+        ask = np.ones(len(fin), dtype=bool)
+        if len(fin) >= FAR_TEST_MIN_POINTS:
+            ask = maybe_within(fin, h[:, :2], float(reach[near_box].max()))
+        q = rows_where(fin, ask)
+        d = np.hypot(q[:, None, 0] - h[None, :, 0], q[:, None, 1] - h[None, :, 1])
+        out[np.flatnonzero(finite)[ask]] = np.minimum(
+            cap_m, np.maximum(d - h[None, :, 2], 0.0).min(axis=1)
+        )
+        return out
 
     def rasterise(self, ix0: int, iy0: int, nx: int, ny: int, resolution_m: float) -> BoolArray:
         """Cells (of a window) that a hazard disc touches (centre within radius plus half
@@ -591,8 +711,11 @@ class GlobalCostmap:
         """Points (n, 2, map frame) of floor the robot's body has stood on (see the class).
         Points outside the map so far are left out."""
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        q = np.floor(pts[np.isfinite(pts).all(axis=1)] / self.config.resolution_m).astype(np.int64)
-        self._mark_floor_cells(q[:, 0], q[:, 1])
+        pts = pts[np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1])]
+        res = self.config.resolution_m
+        ix = np.floor(pts[:, 0] / res).astype(np.int64)
+        iy = np.floor(pts[:, 1] / res).astype(np.int64)
+        self._mark_floor_cells(ix, iy)
 
     def _mark_floor_cells(self, ix: IntArray, iy: IntArray) -> None:
         ny, nx = self._trinary.shape
@@ -765,7 +888,10 @@ def place_lattice(pose: tuple[float, float, float], lattice: FloatArray) -> Floa
     """Base_link points (n, 2) at ``pose``, in the map frame."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     bx, by = lattice[:, 0], lattice[:, 1]
-    return np.column_stack([pose[0] + c * bx - s * by, pose[1] + s * bx + c * by])
+    out = np.empty((len(lattice), 2))
+    out[:, 0] = pose[0] + c * bx - s * by
+    out[:, 1] = pose[1] + s * bx + c * by
+    return out
 
 
 def place_at_poses(poses: FloatArray, body_xy: FloatArray) -> FloatArray:
@@ -773,9 +899,10 @@ def place_at_poses(poses: FloatArray, body_xy: FloatArray) -> FloatArray:
     pose by pose (``place_lattice`` for many poses at once)."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     px, py = body_xy[:, 0], body_xy[:, 1]
-    wx = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
-    wy = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
-    return np.column_stack([wx.ravel(), wy.ravel()])
+    out = np.empty((len(poses), len(body_xy), 2))
+    out[:, :, 0] = poses[:, None, 0] + c[:, None] * px[None, :] - s[:, None] * py[None, :]
+    out[:, :, 1] = poses[:, None, 1] + s[:, None] * px[None, :] + c[:, None] * py[None, :]
+    return out.reshape(-1, 2)
 
 
 class DrivenFloor:
@@ -791,13 +918,22 @@ class DrivenFloor:
         return len(self._cells)
 
     def _keys(self, xy: FloatArray) -> list[int]:
-        q = np.floor(xy / self.resolution_m).astype(np.int64)
-        return ((q[:, 0] << 32) ^ (q[:, 1] & 0xFFFFFFFF)).tolist()
+        qx = np.floor(xy[:, 0] / self.resolution_m).astype(np.int64)
+        qy = np.floor(xy[:, 1] / self.resolution_m).astype(np.int64)
+        return ((qx << 32) ^ (qy & 0xFFFFFFFF)).tolist()
 
-    def add_points(self, xy: npt.ArrayLike) -> None:
+    def add_points(self, xy: npt.ArrayLike) -> list[int]:
+        """Mark the cells under points (n, 2; non-finite ones are left out); returns the
+        cells' keys, for ``add_cells`` of another floor of the same resolution."""
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        self._cells.update(self._keys(pts))
+        finite = np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1])
+        keys = self._keys(pts if finite.all() else pts[finite])
+        self._cells.update(keys)
+        return keys
+
+    def add_cells(self, keys: list[int]) -> None:
+        """Mark cells by the keys another floor's ``add_points`` returned."""
+        self._cells.update(keys)
 
     def add_footprint(
         self, pose: tuple[float, float, float], front_m: float, rear_m: float, half_width_m: float
@@ -832,25 +968,33 @@ VOXEL_MAX_WEIGHT = 20.0
 
 
 def _voxel_keys(xy: FloatArray) -> npt.NDArray[np.int64]:
-    q = np.floor(xy / VOXEL_M).astype(np.int64)
-    return (q[:, 0] << 32) ^ (q[:, 1] & 0xFFFFFFFF)
+    qx = np.floor(xy[:, 0] / VOXEL_M).astype(np.int64)
+    qy = np.floor(xy[:, 1] / VOXEL_M).astype(np.int64)
+    return (qx << 32) ^ (qy & 0xFFFFFFFF)
+
+
+def _unique_inverse(keys: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], IntArray]:
+    """``np.unique(keys, return_inverse=True)``, the same arrays, by a stable sort: the
+    kept voxels' keys come sorted, so it merges the new points' keys in (np.unique's
+    quicksort starts over, at twice the cost)."""
+    order = np.argsort(keys, kind="stable")
+    ordered = keys[order]
+    first = np.ones(len(keys), dtype=bool)
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    inverse = np.empty(len(keys), dtype=np.intp)
+    inverse[order] = np.cumsum(first) - 1
+    return ordered[first], inverse
 
 
 def _merge_voxels(xy: FloatArray, weight: FloatArray, stamp_s: FloatArray) -> _Voxels:
     """One point per voxel: the weighted mean of the points in it (repeated views
     average the laser noise out instead of piling up noisy extremes), their total weight
     (capped: a running average) and the newest stamp."""
-    unique, inverse = np.unique(_voxel_keys(xy), return_inverse=True)
+    unique, inverse = _unique_inverse(_voxel_keys(xy))
     total = np.bincount(inverse, weights=weight, minlength=len(unique))
-    mean = (
-        np.column_stack(
-            [
-                np.bincount(inverse, weights=weight * xy[:, 0], minlength=len(unique)),
-                np.bincount(inverse, weights=weight * xy[:, 1], minlength=len(unique)),
-            ]
-        )
-        / total[:, None]
-    )
+    mean = np.empty((len(unique), 2))
+    mean[:, 0] = np.bincount(inverse, weights=weight * xy[:, 0], minlength=len(unique)) / total
+    mean[:, 1] = np.bincount(inverse, weights=weight * xy[:, 1], minlength=len(unique)) / total
     newest = np.full(len(unique), -np.inf)
     np.maximum.at(newest, inverse, stamp_s)
     return _Voxels(unique, mean, np.minimum(total, VOXEL_MAX_WEIGHT), newest)
@@ -925,17 +1069,25 @@ CLEAR_TOLERANCE_M = 0.03
 CLEAR_BEARING_RAD = 0.01
 
 
+def _within_box(xy: FloatArray, centre: FloatArray, half_m: float) -> BoolArray:
+    """Which points (n, 2) lie within ``half_m`` of ``centre`` on both axes (NaN and inf
+    never do); column by column, as numpy is slow over rows of two."""
+    inside = np.abs(xy[:, 0] - centre[0]) <= half_m
+    inside &= np.abs(xy[:, 1] - centre[1]) <= half_m
+    return inside
+
+
 def _seen_through(origin: FloatArray, new_xy: FloatArray, old_xy: FloatArray) -> BoolArray:
     """Which old points lie in free space according to a new scan from ``origin``: the
     new range at their bearing (interpolated between the two nearest returns) is longer
     than theirs by ``CLEAR_TOLERANCE_M``."""
-    d_new = new_xy - origin
-    bearing = np.arctan2(d_new[:, 1], d_new[:, 0])
+    nx, ny = new_xy[:, 0] - origin[0], new_xy[:, 1] - origin[1]
+    bearing = np.arctan2(ny, nx)
     order = np.argsort(bearing)
-    bearing, rng = bearing[order], np.hypot(d_new[order, 0], d_new[order, 1])
-    d_old = old_xy - origin
-    b_old = np.arctan2(d_old[:, 1], d_old[:, 0])
-    r_old = np.hypot(d_old[:, 0], d_old[:, 1])
+    bearing, rng = bearing[order], np.hypot(nx[order], ny[order])
+    ox, oy = old_xy[:, 0] - origin[0], old_xy[:, 1] - origin[1]
+    b_old = np.arctan2(oy, ox)
+    r_old = np.hypot(ox, oy)
     j = np.clip(np.searchsorted(bearing, b_old), 1, len(bearing) - 1)
     b0, b1 = bearing[j - 1], bearing[j]
     near = (b_old >= b0) & (b_old <= b1)
@@ -1006,19 +1158,22 @@ class LocalCostmap:
         noisy points from piling up in front of the walls.
         """
         pts = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
-        pts = pts[np.isfinite(pts).all(axis=1)]
         centre = np.asarray(centre_xy, dtype=np.float64).reshape(2)
         half = self.config.local_size_m / 2.0 + self.config.inflation_radius_m
-        pts = pts[(np.abs(pts - centre) <= half).all(axis=1)]
+        pts = rows_where(pts, _within_box(pts, centre, half))  # never a non-finite one
         v = self._voxels
         keep = v.stamp_s >= stamp_s - self.config.local_history_s
-        keep &= (np.abs(v.xy - centre) <= half).all(axis=1)
-        if origin_xy is not None and len(pts) >= 2 and keep.any():
-            keep &= ~_seen_through(np.asarray(origin_xy, dtype=np.float64).reshape(2), pts, v.xy)
+        keep &= _within_box(v.xy, centre, half)
+        kept_xy = rows_where(v.xy, keep)
+        if origin_xy is not None and len(pts) >= 2 and len(kept_xy):
+            origin = np.asarray(origin_xy, dtype=np.float64).reshape(2)
+            seen = _seen_through(origin, pts, kept_xy)  # only the kept are judged
+            keep[keep] = ~seen
+            kept_xy = rows_where(kept_xy, ~seen)
         # merge: each voxel's point is the weighted mean of its observations, so repeated
         # views average the laser noise out instead of piling up noisy extremes
         self._voxels = _merge_voxels(
-            np.vstack([v.xy[keep], pts]),
+            np.concatenate([kept_xy, pts]),
             np.concatenate([v.weight[keep], np.ones(len(pts))]),
             np.concatenate([v.stamp_s[keep], np.full(len(pts), float(stamp_s))]),
         )
@@ -1045,9 +1200,20 @@ class LocalCostmap:
         return np.asarray(d, dtype=np.float64)
 
     def _kdtree(self) -> cKDTree | None:
+        """The k-d tree of the kept points, built once per scan (on first use). Sliding
+        midpoint splits, boxes not shrunk to the points and 32-point leaves build in less
+        than half the time of the defaults (median splits, shrunk boxes, 16-point leaves)
+        and query no slower here; nearest distances do not depend on the tree's shape.
+        The tree keeps the points uncopied: a voxel set is replaced, never changed."""
         if self._tree is None and len(self._voxels.keys):
             self._tree_points = self._voxels.xy
-            self._tree = cKDTree(self._tree_points)
+            self._tree = cKDTree(
+                self._tree_points,
+                leafsize=32,
+                balanced_tree=False,
+                compact_nodes=False,
+                copy_data=False,
+            )
         return self._tree
 
     def build(self, centre_xy: npt.ArrayLike) -> Costmap:
@@ -1101,15 +1267,26 @@ class LocalCostmap:
         d = np.full(len(pts), cap_m)
         tree = self._kdtree()
         if tree is not None:
-            found, _ = tree.query(pts, k=1, distance_upper_bound=cap_m)
+            # a large query leaves out the points certainly farther than the cap from
+            # every kept point: the tree finds nothing within the bound for them, and
+            # they keep the cap (FAR_TEST_MIN_POINTS)
+            ask = None
+            if len(pts) >= FAR_TEST_MIN_POINTS:
+                ask = maybe_within(pts, self._tree_points, cap_m)
+            asked = pts if ask is None else rows_where(pts, ask)
+            found, _ = tree.query(asked, k=1, distance_upper_bound=cap_m)
             # points are a voxel apart along a wall: a point on the wall line can be half
             # a voxel from the nearest of them, so that much is taken off (conservative:
             # at a turning robot's 0.14 m the true bound is a fraction of a millimetre, but
             # the extra 5 mm keeps it from starting turns in a 0.30 m duct, where the
             # swept circle has 7 mm to spare and the noisy points end the turn half-way)
-            d = np.minimum(d, np.maximum(found - VOXEL_M / 2.0, 0.0))
+            near_m = np.minimum(cap_m, np.maximum(found - VOXEL_M / 2.0, 0.0))
+            if ask is None:
+                d = near_m
+            else:
+                d[ask] = near_m
         if len(self.hazards):
-            d = np.minimum(d, self.hazards.distance_m(pts))
+            d = np.minimum(d, self.hazards.capped_distance_m(pts, cap_m))
         return np.asarray(d, dtype=np.float64)
 
     def _near_hazards(self, centre: FloatArray, half_m: float) -> FloatArray:

@@ -79,12 +79,10 @@ def _successor_poses(x: float, y: float, yaw: float) -> FloatArray:
     out = np.empty((2 + 2 * TURN_SAMPLES, 3))
     out[0] = (x + STEP_M * c, y + STEP_M * s, yaw)
     out[1] = (x - STEP_M * c, y - STEP_M * s, yaw)
-    out[2 : 2 + TURN_SAMPLES] = np.column_stack(
-        [np.full(TURN_SAMPLES, x), np.full(TURN_SAMPLES, y), yaw + turns]
-    )
-    out[2 + TURN_SAMPLES :] = np.column_stack(
-        [np.full(TURN_SAMPLES, x), np.full(TURN_SAMPLES, y), yaw - turns]
-    )
+    out[2:, 0] = x
+    out[2:, 1] = y
+    out[2 : 2 + TURN_SAMPLES, 2] = yaw + turns
+    out[2 + TURN_SAMPLES :, 2] = yaw - turns
     return out
 
 
@@ -127,14 +125,18 @@ class ClearanceField:
         self.values = np.where(known, self.values, 0.0)
 
     def at(self, xy: FloatArray) -> FloatArray:
+        nx, ny = self.nx, self.ny
         fx = (xy[:, 0] - self.origin[0]) / self.cell_m
         fy = (xy[:, 1] - self.origin[1]) / self.cell_m
-        inside = (fx >= 0.0) & (fx <= self.nx - 1) & (fy >= 0.0) & (fy <= self.ny - 1)
-        c0 = np.clip(np.floor(fx).astype(np.intp), 0, self.nx - 2)
-        r0 = np.clip(np.floor(fy).astype(np.intp), 0, self.ny - 2)
+        inside = (fx >= 0.0) & (fx <= nx - 1) & (fy >= 0.0) & (fy <= ny - 1)
+        c0 = np.floor(fx).astype(np.intp)
+        r0 = np.floor(fy).astype(np.intp)
+        np.minimum(np.maximum(c0, 0, out=c0), nx - 2, out=c0)  # np.clip, in place
+        np.minimum(np.maximum(r0, 0, out=r0), ny - 2, out=r0)
         tx, ty = fx - c0, fy - r0
-        v = self.values
-        a, b, c, d = v[r0, c0], v[r0, c0 + 1], v[r0 + 1, c0], v[r0 + 1, c0 + 1]
+        flat = self.values.ravel()
+        i = r0 * nx + c0
+        a, b, c, d = flat[i], flat[i + 1], flat[i + nx], flat[i + nx + 1]
         out = a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * (tx * ty)
         return np.where(inside, out, 0.0)
 

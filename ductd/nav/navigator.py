@@ -497,8 +497,7 @@ class Navigator:
             return self._output(0.0, 0.0, "pose is not finite: stopped", replanned=False)
         self._pose = pose
         body = place_lattice(pose, self._body_lattice)
-        self.driven.add_points(body)
-        self.footprint_floor.add_points(body)
+        self.footprint_floor.add_cells(self.driven.add_points(body))
         if local_points_xy is not None:
             self.add_scan(now_s, local_points_xy, pose[:2])
         if map_update is not None:

@@ -7,7 +7,9 @@ lethal corners). An edge of length ``l`` between cells of cost ``a`` and ``b`` w
 ``l (1 + cost_weight (a + b) / 504)``. ``scipy.sparse.csgraph.dijkstra`` runs from the
 *goal* over the whole graph in compiled code; the tree it returns gives the path from any
 start, so a replan from a new robot position on an unchanged costmap is a walk up the tree.
-The graph is cached per costmap object and the tree per goal cell.
+The graph is cached per costmap (the same object, or one with the same cells and costs:
+the local layer merged in often changes nothing between two replans) and the tree per
+goal cell.
 
 Smoothing. The cell path is shortcut by a level-synchronous Douglas-Peucker split: every
 interval of the path is tested at once (its straight segment sampled every half cell); a
@@ -39,7 +41,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .config import NavConfig
-from .costmap import COST_INSCRIBED, COST_MAX_INFLATED, COST_UNKNOWN, Costmap
+from .costmap import COST_INSCRIBED, COST_MAX_INFLATED, COST_UNKNOWN, Costmap, rows_where
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -147,7 +149,7 @@ class GridPlanner:
 
     def _graph_for(self, costmap: Costmap, allow_unknown: bool) -> _Graph:
         g = self._graph
-        if g is not None and g.costmap is costmap and g.allow_unknown == allow_unknown:
+        if g is not None and g.allow_unknown == allow_unknown and _same_cells(g.costmap, costmap):
             return g
         self._graph = build_graph(costmap, allow_unknown, self.config.cost_weight)
         self._tree_key = None
@@ -187,6 +189,18 @@ class GridPlanner:
         ok = (nodes >= 0) & (d <= self.config.start_escape_m)
         order = np.argsort(d[ok], kind="stable")
         return nodes[ok][order].astype(np.intp)
+
+
+def _same_cells(a: Costmap, b: Costmap) -> bool:
+    """Whether two costmaps have the same cells (place, size) and costs: a graph (and a
+    search tree) built on one serves the other."""
+    return a is b or (
+        a.ix0 == b.ix0
+        and a.iy0 == b.iy0
+        and a.resolution_m == b.resolution_m
+        and a.cost.shape == b.cost.shape
+        and bool(np.array_equal(a.cost, b.cost))
+    )
 
 
 def build_graph(costmap: Costmap, allow_unknown: bool, cost_weight: float) -> _Graph:
@@ -408,28 +422,51 @@ def centre_path(
     to_end = np.concatenate([np.cumsum(np.hypot(*np.diff(path[::-1], axis=0).T))[::-1], [0.0]])
     cap = np.minimum(config.centre_max_shift_m, goal_shift_m + to_end[idx])
     candidates = path[idx, None, :] + shifts[None, :, None] * normal[:, None, :]
-    flat = candidates.reshape(-1, 2)
-    clearance = local.clearance_exact(flat).reshape(len(idx), len(shifts))
+    # clearance of each candidate: -2 beyond the cap, -1 on a lethal cell of ``forbid``,
+    # else the local exact clearance, looked up (``_look_up``) only where it decides:
+    # at the point's own place; over the whole row where that is short of the target
+    # (elsewhere the point stays); where the smoothed shift lands
+    within = np.abs(shifts)[None, :] <= cap[:, None] + 1e-9
+    clearance = np.where(within, np.nan, -2.0)
     if forbid is not None:
-        lethal = forbid.cost_at(flat).reshape(clearance.shape)
-        clearance = np.where((lethal >= COST_INSCRIBED) & (lethal != COST_UNKNOWN), -1.0, clearance)
-    clearance = np.where(np.abs(shifts)[None, :] <= cap[:, None] + 1e-9, clearance, -2.0)
+        lethal = forbid.cost_at(candidates.reshape(-1, 2)).reshape(within.shape)
+        clearance[within & (lethal >= COST_INSCRIBED) & (lethal != COST_UNKNOWN)] = -1.0
     target = config.inscribed_radius_m + config.centre_clearance_m
-    score = np.minimum(clearance, target) - 1e-4 * np.abs(shifts)[None, :]
-    best = np.argmax(score, axis=1)
     centre_col = count
+    rows = np.arange(len(idx))
+    _look_up(clearance, candidates, local, rows, np.full(len(idx), centre_col))
     here = clearance[:, centre_col]
-    chosen = np.where(here >= target, 0.0, shifts[best])
-    chosen_clear = np.where(here >= target, here, clearance[np.arange(len(idx)), best])
+    chosen = np.zeros(len(idx))
+    chosen_clear = here.copy()
+    search = np.flatnonzero(here < target)
+    if len(search):
+        row_of = np.repeat(search, len(shifts))
+        _look_up(clearance, candidates, local, row_of, np.tile(np.arange(len(shifts)), len(search)))
+        score = np.minimum(clearance[search], target) - 1e-4 * np.abs(shifts)[None, :]
+        best = np.argmax(score, axis=1)
+        chosen[search] = shifts[best]
+        chosen_clear[search] = clearance[search, best]
     # a light smoothing of the shifts; kept only where it does not lose clearance
     smoothed = chosen.copy()
     if len(chosen) >= 3:
         smoothed[1:-1] = (chosen[:-2] + chosen[1:-1] + chosen[2:]) / 3.0
     col = np.clip(np.rint(smoothed / step_m).astype(np.intp) + centre_col, 0, len(shifts) - 1)
-    smooth_clear = clearance[np.arange(len(idx)), col]
+    _look_up(clearance, candidates, local, rows, col)
+    smooth_clear = clearance[rows, col]
     final = np.where(smooth_clear >= np.minimum(chosen_clear, target) - 1e-3, smoothed, chosen)
     path[idx] += final[:, None] * normal
     return path
+
+
+def _look_up(
+    clearance: FloatArray, candidates: FloatArray, local: Costmap, rows: IntArray, cols: IntArray
+) -> None:
+    """``centre_path``'s lazy clearance: the local exact clearance of the candidates at
+    ``[rows, cols]`` that are not looked up yet (NaN), filled in."""
+    todo = np.isnan(clearance[rows, cols])
+    r, c = rows[todo], cols[todo]
+    if len(r):
+        clearance[r, c] = local.clearance_exact(candidates[r, c])
 
 
 # --------------------------------------------------------------------------- checks
@@ -470,7 +507,7 @@ def path_blocked(
         inside = (points[:, 0] >= x0) & (points[:, 0] < x1) & (points[:, 1] >= y0)
         inside &= points[:, 1] < y1
         if inside.any():
-            bad[inside] |= local.clearance_exact(points[inside]) <= inscribed_radius_m
+            bad[inside] |= local.clearance_exact(rows_where(points, inside)) <= inscribed_radius_m
     hits = np.flatnonzero(bad)
     if not len(hits):
         return None
