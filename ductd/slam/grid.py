@@ -121,8 +121,11 @@ def trace_scan(
     if ends.shape[0] == 0 or not np.isfinite(origin).all():
         return None
     res = resolution_m
-    lo = np.floor(np.minimum(ends.min(axis=0), origin) / res).astype(np.int64) - 1
-    hi = np.floor(np.maximum(ends.max(axis=0), origin) / res).astype(np.int64) + 2
+    # the extremes column by column (an (n, 2) array's reduction along its rows is slow)
+    low = np.array([ends[:, 0].min(), ends[:, 1].min()])
+    high = np.array([ends[:, 0].max(), ends[:, 1].max()])
+    lo = np.floor(np.minimum(low, origin) / res).astype(np.int64) - 1
+    hi = np.floor(np.maximum(high, origin) / res).astype(np.int64) + 2
     nx, ny = int(hi[0] - lo[0]), int(hi[1] - lo[1])
     step = config.ray_step_cells
     passed = _ray_counts(origin, ends, step, res, res * 0.5, lo, nx, ny)
@@ -331,8 +334,8 @@ class OccupancyGrid:
             occupied &= ~near | (ended >= cfg.hit_min_share * (ended + passed))
         free = (passed > 0) & ~occupied
         values = win.values
-        values[free] += np.float32(weight * cfg.logodds_miss)
-        values[occupied] += np.float32(weight * cfg.logodds_hit)
+        np.add(values, np.float32(weight * cfg.logodds_miss), out=values, where=free)
+        np.add(values, np.float32(weight * cfg.logodds_hit), out=values, where=occupied)
         touched = free | occupied
         np.clip(values, cfg.logodds_min, cfg.logodds_max, out=values)
         self._store(win, touched)

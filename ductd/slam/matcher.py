@@ -49,6 +49,10 @@ from .se2 import wrap_angle, wrap_angle_float
 FloatArray = npt.NDArray[np.float64]
 F32Array = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
+IntpArray = npt.NDArray[np.intp]
+
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,7 +120,7 @@ class DistanceField:
         ny, nx = self.distance_m.shape
         self._flat = self.distance_m.ravel()
         self._nx, self._ny = nx, ny
-        self._stacked: tuple[FloatArray, FloatArray] | None = None  # _stacked_bounds
+        self._bounds_by_n: dict[int, tuple[FloatArray, FloatArray]] = {}  # _stacked_bounds
 
     @classmethod
     def from_window(cls, window: GridWindow, config: MatcherConfig) -> DistanceField:
@@ -132,13 +136,19 @@ class DistanceField:
     ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
         """``lookup`` of ``n`` points given *stacked*: ``xy`` (2n,) holds their x, then
         their y (one array op does both coordinates)."""
-        v00, v10, v01, v11, fx, fy, inside = self._cells(xy)
-        slope_bottom = v10 - v00  # float32, as the cells
-        slope_top = v11 - v01
-        bottom = v00 + slope_bottom * fx
-        rise = v01 + slope_top * fx - bottom
+        left, right, frac, inside = self._cells(xy)
+        n = inside.shape[0]
+        fx, fy = frac[:n], frac[n:]
+        # the slopes along the bottom row, then the top row, in float32 as the cells; then
+        # float64 throughout (float32 to float64 is exact: these are the numbers of the
+        # mixed float32 / float64 operations, without a cast in each of them)
+        slopes = (right - left).astype(np.float64)
+        rows = left.astype(np.float64)
+        rows += slopes * np.concatenate([fx, fx])  # along the bottom row, then the top
+        bottom = rows[:n]
+        rise = rows[n:] - bottom
         value = bottom + rise * fy
-        ddx = (slope_bottom * (1.0 - fy) + slope_top * fy) / self.resolution_m
+        ddx = (slopes[:n] * (1.0 - fy) + slopes[n:] * fy) / self.resolution_m
         return value, ddx, rise / self.resolution_m, inside
 
     def values(self, xy: FloatArray) -> tuple[FloatArray, BoolArray]:
@@ -147,22 +157,25 @@ class DistanceField:
 
     def values_stacked(self, xy: FloatArray) -> tuple[FloatArray, BoolArray]:
         """``values`` of points given stacked (``lookup_stacked``)."""
-        v00, v10, v01, v11, fx, fy, inside = self._cells(xy)
-        bottom = v00 + (v10 - v00) * fx
-        top = v01 + (v11 - v01) * fx
-        return bottom + (top - bottom) * fy, inside
+        left, right, frac, inside = self._cells(xy)
+        n = inside.shape[0]
+        fx = frac[:n]
+        rows = left + (right - left) * np.concatenate([fx, fx])  # the bottom row, the top
+        bottom = rows[:n]
+        return bottom + (rows[n:] - bottom) * frac[n:], inside
 
-    def _cells(
-        self, xy: FloatArray
-    ) -> tuple[F32Array, F32Array, F32Array, F32Array, FloatArray, FloatArray, BoolArray]:
+    def _cells(self, xy: FloatArray) -> tuple[F32Array, F32Array, FloatArray, BoolArray]:
         """For points given stacked (``lookup_stacked``): the field at the four cell
-        centres around each point (``v00`` below left, ``v10`` right of it, ``v01`` above
-        it, ``v11``), the point's offsets ``fx, fy`` (0..1) from ``v00``'s centre, and the
-        ``lookup`` mask (inside the field, the cell holding the point known). Outside the
-        field the cells read are cell 0's."""
+        centres around each point, stacked too: ``left`` (2n,) holds the centre below left
+        of each point (``v00``), then the one above that (``v01``); ``right`` their right
+        neighbours (``v10``, then ``v11``). Then the points' offsets (2n,: ``fx``, then
+        ``fy``, 0..1) from ``v00``'s centre, and the ``lookup`` mask (inside the field,
+        the cell holding the point known). Outside the field the cells read are cell 0's."""
         n = xy.shape[0] // 2
         origin, last = self._stacked_bounds(n)
-        grid = (xy - origin) / self.resolution_m - 0.5
+        grid = xy - origin
+        grid /= self.resolution_m
+        grid -= 0.5
         corner = np.floor(grid)  # of the cell below left, x then y
         frac = grid - corner
         fits = (corner >= 0) & (corner < last)
@@ -171,19 +184,24 @@ class DistanceField:
         idx = np.where(inside, corner[n:] * nx + corner[:n], 0).astype(np.intp)
         upper_half = frac > 0.5
         inside &= self._known_flat[idx + upper_half[:n] + upper_half[n:] * nx]
+        cells = np.empty(2 * n, dtype=np.intp)  # of v00, then of v01 (a row up)
+        cells[:n] = idx
+        np.add(idx, nx, out=cells[n:])
         flat = self._flat
-        right = idx + 1
-        return flat[idx], flat[right], flat[idx + nx], flat[right + nx], frac[:n], frac[n:], inside
+        return flat[cells], flat[cells + 1], frac, inside
 
     def _stacked_bounds(self, n: int) -> tuple[FloatArray, FloatArray]:
         """The field's origin and its last corner cells (``nx - 2``, ``ny - 2``: a corner
         needs its right and upper neighbours), stacked for ``n`` points; kept for the
-        next call with as many."""
-        if self._stacked is None or self._stacked[0].shape[0] != 2 * n:
+        next calls with as many (a few sizes: the scan's points, its probes)."""
+        bounds = self._bounds_by_n.get(n)
+        if bounds is None:
+            if len(self._bounds_by_n) >= 8:
+                self._bounds_by_n.clear()
             origin = np.repeat(np.array(self.origin_xy, dtype=np.float64), n)
             last = np.repeat(np.array([self._nx - 1, self._ny - 1], dtype=np.float64), n)
-            self._stacked = (origin, last)
-        return self._stacked
+            bounds = self._bounds_by_n[n] = (origin, last)
+        return bounds
 
     def nearest(self, xy: FloatArray) -> FloatArray:
         """Distance at the cell holding each point (no interpolation); far outside the field."""
@@ -271,7 +289,7 @@ def thin_points(points_xy: FloatArray, max_points: int) -> FloatArray:
     n = points_xy.shape[0]
     if n <= max_points:
         return points_xy
-    return points_xy[_thinned(n, max_points)]
+    return points_xy.take(_thinned(n, max_points), axis=0)  # rows (faster than [ ])
 
 
 @functools.lru_cache(maxsize=64)
@@ -306,28 +324,27 @@ def match_scan(
     # the directions to refine: those of the points near a mapped wall at the prior (a
     # few may be wrong, e.g. at the end of a mapped wall: the final check takes back
     # whatever the iterations moved along a direction that turns out free)
-    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    linearised = _linearise(field, px, py, prior, cfg)
+    pxy = pts.T.ravel()  # x, then y (stacked: one array op does both)
+    linearised = _linearise(field, pxy, prior, cfg)
     seen = normals * (linearised[2] > 0.0)[:, None]
     basis = constrained_basis(_normal_information(seen, pts, prior, unit_info), unit_info, cfg)
     pose = prior.copy()
     iterations = 0
     if basis.shape[1]:
-        basis_t = basis.T
-        x, y, theta = (float(v) for v in pose)
+        basis_t, step_basis = basis.T, -basis
+        x0, y0, theta0 = prior.tolist()
+        x, y, theta = x0, y0, theta0
         for iterations in range(1, cfg.iterations + 1):
             if iterations > 1:
-                linearised = _linearise(field, px, py, pose, cfg)
+                linearised = _linearise(field, pxy, pose, cfg)
             residual, jac, weight = linearised
             weighted = (jac * weight[:, None]).T
             info_scan = weighted @ jac * unit_info
             grad_scan = weighted @ residual * unit_info
-            offset = pose - prior
-            offset[2] = wrap_angle_float(offset[2])
+            offset = np.array([x - x0, y - y0, wrap_angle_float(theta - theta0)])
             hessian = basis_t @ (info_scan + prior_info) @ basis
             gradient = basis_t @ (grad_scan + prior_info @ offset)
-            step = -basis @ np.linalg.solve(hessian, gradient)
-            dx, dy, dtheta = (float(v) for v in step)
+            dx, dy, dtheta = (step_basis @ np.linalg.solve(hessian, gradient)).tolist()
             x, y, theta = x + dx, y + dy, wrap_angle_float(theta + dtheta)
             pose = np.array([x, y, theta])
             if abs(dx) + abs(dy) < cfg.converged_step_m and abs(dtheta) < cfg.converged_step_rad:
@@ -362,22 +379,28 @@ def _facing_walls(
     step of half that along the tangent, either way, stays as close to one. Not so for a
     point matched along a wall, onto the end of a mapped wall or into a corner."""
     out = np.zeros(pts.shape[0], dtype=np.bool_)
-    has_normal = np.flatnonzero((normals[:, 0] != 0.0) | (normals[:, 1] != 0.0))
+    has_normal = ((normals[:, 0] != 0.0) | (normals[:, 1] != 0.0)).nonzero()[0]
     if has_normal.size == 0:
         return out
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    p, n = pts[has_normal], normals[has_normal]
+    p, n = pts.take(has_normal, axis=0), normals.take(has_normal, axis=0)
     wx = pose[0] + c * p[:, 0] - s * p[:, 1]
     wy = pose[1] + s * p[:, 0] + c * p[:, 1]
     nx = c * n[:, 0] - s * n[:, 1]
     ny = s * n[:, 0] + c * n[:, 1]
     probe = cfg.normal_probe_m
     # the point itself, then along the normal both ways, then along the tangent (-ny, nx)
-    # both ways: rows of one lookup
+    # both ways: rows of one lookup, the x of every probe, then the y
     step = np.array([0.0, probe, -probe, 0.5 * probe, -0.5 * probe])[:, None]
-    x = wx + step * np.stack([nx, nx, nx, -ny, -ny])
-    y = wy + step * np.stack([ny, ny, ny, nx, nx])
-    values, inside = field.values_stacked(np.concatenate([x.ravel(), y.ravel()]))
+    probes = np.empty((2, 5, has_normal.size))
+    probes[0, :3] = nx
+    probes[0, 3:] = -ny
+    probes[1, :3] = ny
+    probes[1, 3:] = nx
+    probes *= step
+    probes[0] += wx
+    probes[1] += wy
+    values, inside = field.values_stacked(probes.ravel())
     d = values.reshape(5, -1)
     rise = np.maximum(d[1], d[2]) - d[0]
     along = np.maximum(d[3], d[4]) - d[0]
@@ -405,18 +428,23 @@ def _keep_along(
 
 
 def _linearise(
-    field: DistanceField, px: FloatArray, py: FloatArray, pose: FloatArray, cfg: MatcherConfig
+    field: DistanceField, pxy: FloatArray, pose: FloatArray, cfg: MatcherConfig
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Residuals (n,), Jacobian (n, 3) and robust weights (n,) at ``pose`` of the points
-    ``(px[i], py[i])`` (robot frame)."""
+    """Residuals (n,), Jacobian (n, 3) and robust weights (n,) at ``pose`` of points given
+    stacked: ``pxy`` (2n,) holds their x (robot frame), then their y."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    rx = c * px - s * py
-    ry = s * px + c * py
-    dist, ddx, ddy, inside = field.lookup_stacked(np.concatenate([rx + pose[0], ry + pose[1]]))
-    jac = np.empty((px.shape[0], 3))
+    n = pxy.shape[0] // 2
+    turned_c, turned_s = c * pxy, s * pxy  # c px, c py and s px, s py
+    rx = turned_c[:n] - turned_s[n:]
+    ry = turned_s[:n] + turned_c[n:]
+    xy = np.empty(2 * n)  # map frame, stacked
+    np.add(rx, pose[0], out=xy[:n])
+    np.add(ry, pose[1], out=xy[n:])
+    dist, ddx, ddy, inside = field.lookup_stacked(xy)
+    jac = np.empty((n, 3))
     jac[:, 0] = ddx
     jac[:, 1] = ddy
-    jac[:, 2] = -ddx * ry + ddy * rx
+    np.subtract(ddy * rx, ddx * ry, out=jac[:, 2])  # = -ddx ry + ddy rx, to the bit
     # Huber: 1 within huber_m, huber_m / |d| beyond (huber_m / huber_m is exactly 1)
     weight = cfg.huber_m / np.maximum(np.abs(dist), cfg.huber_m)
     # points far from every wall (new space, clutter) say nothing about the pose
@@ -442,49 +470,40 @@ def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
     out = np.zeros((n, 2))
     if n < cfg.normal_min_points:
         return out
-    index = np.arange(n)
-    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    step = np.hypot(np.diff(px), np.diff(py))
-    gap = np.empty(n)  # to the nearer scan neighbour
-    gap[:-1] = step
-    gap[-1] = np.inf
-    np.minimum(gap[1:], step, out=gap[1:])
-    radius = np.clip(cfg.normal_spacing_radius * gap, cfg.normal_radius_m, cfg.normal_max_radius_m)
-    # both sides at once: rows [0, n) look back along the scan, rows [n, 2n) ahead
-    sign = np.ones(2 * n, dtype=np.intp)
-    sign[:n] = -1
-    base = np.concatenate([index, index])
-    r2 = np.concatenate([radius**2, radius**2])
-    cx, cy = px[base], py[base]
+    index, base, sign, reach = _normal_rows(n, cfg.normal_max_neighbours)
+    # squared radius of each row (rows [0, n) look back along the scan, rows [n, 2n) ahead)
+    r2 = _normal_radius_squared(pts, cfg)
+    centre = pts.take(base, axis=0)  # (2n, 2); ``take`` gathers rows faster than [ ]
     lo = np.zeros(2 * n, dtype=np.intp)
-    hi = np.minimum(np.concatenate([index, n - 1 - index]), cfg.normal_max_neighbours)
-    # each step at least halves every row's interval [lo, hi]; a row already settled
-    # (lo == hi, a point within the radius or the centre itself) stays as it is
-    for _ in range(int(hi.max()).bit_length()):
-        mid = (lo + hi + 1) >> 1
-        j = base + sign * mid
-        dx = px[j] - cx
-        dy = py[j] - cy
-        inside = dx * dx + dy * dy <= r2
+    end = reach + 1  # one past the top of each row's interval [lo, end)
+    # each step at least halves every row's interval; a row already settled (a single
+    # offset left, a point within the radius or the centre itself) stays as it is
+    for _ in range(int(reach.max()).bit_length()):
+        mid = (lo + end) >> 1
+        offset_xy = pts.take(base + sign * mid, axis=0) - centre
+        offset_xy *= offset_xy
+        inside = offset_xy[:, 0] + offset_xy[:, 1] <= r2
         lo = np.where(inside, mid, lo)
-        hi = np.where(inside, hi, mid - 1)
+        end = np.where(inside, end, mid)
     first, last = index - lo[:n], index + lo[n:] + 1  # window [first, last)
-    mean = pts.mean(axis=0)
-    x, y = px - mean[0], py - mean[1]  # centred
-    sums = np.zeros((5, n + 1))  # running sums of x, y, xx, yy, xy (the window's: a difference)
-    for row, term in enumerate((x, y, x * x, y * y, x * y)):
-        np.cumsum(term, out=sums[row, 1:])
-    window = sums[:, last] - sums[:, first]
+    terms = np.empty((5, n))  # x, y (centred), xx, yy, xy
+    np.subtract(pts.T, pts.mean(axis=0)[:, None], out=terms[:2])
+    np.multiply(terms[:2], terms[:2], out=terms[2:4])
+    np.multiply(terms[0], terms[1], out=terms[4])
+    sums = np.zeros((5, n + 1))  # their running sums (a window's: a difference)
+    np.cumsum(terms, axis=1, out=sums[:, 1:])
+    window = sums.take(last, axis=1) - sums.take(first, axis=1)
     count = (last - first).astype(np.float64)
-    mx, my = window[0] / count, window[1] / count
-    sxx = window[2] / count - mx * mx
-    syy = window[3] / count - my * my
-    sxy = window[4] / count - mx * my
-    half_diff = 0.5 * (sxx - syy)
-    root = np.sqrt(half_diff**2 + sxy**2)
-    along = 0.5 * (sxx + syy) + root
-    across = np.maximum(0.5 * (sxx + syy) - root, 0.0)
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
+    means = window / count  # of x, y, xx, yy, xy over each window
+    variances = means[2:4] - means[:2] * means[:2]
+    sxx, syy = variances[0], variances[1]
+    sxy = means[4] - means[0] * means[1]
+    diff = sxx - syy
+    half_sum = 0.5 * (sxx + syy)
+    root = np.sqrt((0.5 * diff) ** 2 + sxy**2)
+    along = half_sum + root
+    across = np.maximum(half_sum - root, 0.0)
+    phi = 0.5 * np.arctan2(2.0 * sxy, diff)  # direction of the line
     ok = (
         (count >= cfg.normal_min_points)
         & (along > 0.0)
@@ -495,6 +514,40 @@ def scan_normals(pts: FloatArray, cfg: MatcherConfig) -> FloatArray:
     return out
 
 
+@functools.lru_cache(maxsize=16)
+def _normal_rows(n: int, max_neighbours: int) -> tuple[IntpArray, IntpArray, IntpArray, IntpArray]:
+    """``scan_normals``' search rows for ``n`` points (read-only; cached, as scans keep
+    about as many points): the point indices, then for each row its centre point, its
+    direction along the scan and the farthest offset it may reach (rows [0, n) look
+    back, rows [n, 2n) ahead)."""
+    index = np.arange(n, dtype=np.intp)
+    base = np.concatenate([index, index])
+    sign = np.ones(2 * n, dtype=np.intp)
+    sign[:n] = -1
+    reach = np.minimum(np.concatenate([index, n - 1 - index]), max_neighbours)
+    for rows in (index, base, sign, reach):
+        rows.setflags(write=False)
+    return index, base, sign, reach
+
+
+def _normal_radius_squared(pts: FloatArray, cfg: MatcherConfig) -> FloatArray | float:
+    """``scan_normals``' squared search radius of each row (2n,): ``normal_radius_m``, or
+    ``normal_spacing_radius`` times the gap to the nearer scan neighbour, within
+    ``normal_max_radius_m``. Without the spacing term (``normal_spacing_radius`` 0) one
+    radius for all: the same number, as a float."""
+    if cfg.normal_spacing_radius == 0.0:  # the clip of 0 * gap (the points are finite)
+        radius_m = min(max(0.0, cfg.normal_radius_m), cfg.normal_max_radius_m)
+        return radius_m * radius_m
+    n = pts.shape[0]
+    step = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+    gap = np.empty(n)  # to the nearer scan neighbour
+    gap[:-1] = step
+    gap[-1] = np.inf
+    np.minimum(gap[1:], step, out=gap[1:])
+    radius = np.clip(cfg.normal_spacing_radius * gap, cfg.normal_radius_m, cfg.normal_max_radius_m)
+    return np.concatenate([radius**2, radius**2])
+
+
 def _normal_information(
     normals: FloatArray, pts: FloatArray, pose: FloatArray, unit_info: float
 ) -> FloatArray:
@@ -502,11 +555,12 @@ def _normal_information(
     the map-frame normals and points. Free of the staircase a rasterised wall leaves in
     the distance field's gradient."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    nx = c * normals[:, 0] - s * normals[:, 1]
-    ny = s * normals[:, 0] + c * normals[:, 1]
+    jac = np.empty((pts.shape[0], 3))
+    nx = np.subtract(c * normals[:, 0], s * normals[:, 1], out=jac[:, 0])
+    ny = np.add(s * normals[:, 0], c * normals[:, 1], out=jac[:, 1])
     rx = c * pts[:, 0] - s * pts[:, 1]
     ry = s * pts[:, 0] + c * pts[:, 1]
-    jac = np.column_stack([nx, ny, -nx * ry + ny * rx])
+    jac[:, 2] = -nx * ry + ny * rx
     return np.asarray(jac.T @ jac * unit_info, dtype=np.float64)
 
 
@@ -525,7 +579,7 @@ def constrained_basis(info: FloatArray, unit_info: float, cfg: MatcherConfig) ->
     scale = np.array([1.0, 1.0, 1.0 / cfg.rotation_scale_m])  # u = pose / scale
     scaled = info * scale[:, None] * scale[None, :]
     t_val, t_vec = np.linalg.eigh(0.5 * (info[:2, :2] + info[:2, :2].T))
-    candidates = np.eye(3)
+    candidates = _EYE3
     if t_val[1] < threshold:  # no wall at all: at most the heading
         candidates = np.array([[0.0], [0.0], [1.0]])
     elif t_val[0] < threshold:  # parallel walls: free along them
@@ -566,7 +620,10 @@ def information_in_basis(info: FloatArray, basis: FloatArray, cfg: MatcherConfig
 
 
 def _orthogonal_complement(unit: FloatArray) -> FloatArray:
-    """Orthonormal columns spanning what the orthonormal columns ``unit`` (3, k) do not."""
+    """Orthonormal columns spanning what the orthonormal columns ``unit`` (3, k) do not
+    (none at all for three of them: the projector's eigenvalues are all about 0)."""
+    if unit.shape[1] == 3:
+        return np.zeros((3, 0))
     projector = np.eye(3) - unit @ unit.T
     eigval, eigvec = np.linalg.eigh(projector)
     return np.asarray(eigvec[:, eigval > 0.5], dtype=np.float64)
@@ -576,13 +633,11 @@ def _score(field: DistanceField, pts: FloatArray, pose: FloatArray, hit_m: float
     if pts.shape[0] == 0:
         return 0.0
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    world = np.column_stack(
-        [
-            pose[0] + c * pts[:, 0] - s * pts[:, 1],
-            pose[1] + s * pts[:, 0] + c * pts[:, 1],
-        ]
-    )
-    return float(np.mean(field.nearest(world) <= hit_m))
+    world = np.empty_like(pts)
+    world[:, 0] = pose[0] + c * pts[:, 0] - s * pts[:, 1]
+    world[:, 1] = pose[1] + s * pts[:, 0] + c * pts[:, 1]
+    # the share of hits: their count over the points (np.mean of the mask, exactly)
+    return int(np.count_nonzero(field.nearest(world) <= hit_m)) / pts.shape[0]
 
 
 def _regularised(cov: FloatArray) -> FloatArray:

@@ -867,4 +867,7 @@ def scan_points(
         ok = np.isfinite(r) & (r >= min_range_m) & (r <= max_range_m)
     a = np.asarray(angles_rad, dtype=np.float64)[ok] + laser_pose[2]
     r = r[ok]
-    return np.column_stack([laser_pose[0] + r * np.cos(a), laser_pose[1] + r * np.sin(a)])
+    out = np.empty((r.shape[0], 2))
+    out[:, 0] = laser_pose[0] + r * np.cos(a)
+    out[:, 1] = laser_pose[1] + r * np.sin(a)
+    return out

@@ -32,7 +32,9 @@ def free_translations(covariance: FloatArray) -> FloatArray:
     """Pure translations ``(3, m)`` (unit columns) along which ``covariance`` is free."""
     eigval, eigvec = np.linalg.eigh(0.5 * (covariance[:2, :2] + covariance[:2, :2].T))
     free = eigvec[:, eigval >= FREE_VARIANCE_M2]
-    return np.vstack([free, np.zeros((1, free.shape[1]))])
+    out = np.zeros((3, free.shape[1]))
+    out[:2] = free
+    return out
 
 
 def _pose_and_covariance(estimate: PoseEstimate) -> tuple[FloatArray, FloatArray]:

@@ -1,7 +1,8 @@
 """SE(2) poses as ``(x_m, y_m, theta_rad)`` arrays: compose, invert, relative pose.
 
 Vectorised over a leading axis: every function accepts one pose ``(3,)`` or a stack
-``(n, 3)``.
+``(n, 3)``. ``compose`` and ``inverse`` of single poses work in Python floats (the same
+operations in the same order, so the same numbers, without numpy's cost per call).
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ def compose(a: npt.ArrayLike, b: npt.ArrayLike) -> FloatArray:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    if a.shape == b.shape == (3,):  # two poses: the same numbers in Python floats, faster
+        ax, ay, at = a.tolist()
+        bx, by, bt = b.tolist()
+        cf, sf = float(c), float(s)
+        return np.array([ax + cf * bx - sf * by, ay + sf * bx + cf * by, wrap_angle_float(at + bt)])
     x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
     y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
     return np.stack([x, y, wrap_angle(a[..., 2] + b[..., 2])], axis=-1)
@@ -39,6 +45,10 @@ def inverse(a: npt.ArrayLike) -> FloatArray:
     """``⊖ a``: the pose whose composition with ``a`` is the identity."""
     a = np.asarray(a, dtype=np.float64)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    if a.shape == (3,):  # one pose: the same numbers in Python floats, faster
+        ax, ay, at = a.tolist()
+        cf, sf = float(c), float(s)
+        return np.array([-cf * ax - sf * ay, sf * ax - cf * ay, wrap_angle_float(-at)])
     x = -c * a[..., 0] - s * a[..., 1]
     y = s * a[..., 0] - c * a[..., 1]
     return np.stack([x, y, wrap_angle(-a[..., 2])], axis=-1)
