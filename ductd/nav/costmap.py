@@ -1289,13 +1289,6 @@ class LocalCostmap:
             d = np.minimum(d, self.hazards.capped_distance_m(pts, cap_m))
         return np.asarray(d, dtype=np.float64)
 
-    def _near_hazards(self, centre: FloatArray, half_m: float) -> FloatArray:
-        h = self.hazards.xyr
-        near = (np.abs(h[:, 0] - centre[0]) <= half_m + h[:, 2]) & (
-            np.abs(h[:, 1] - centre[1]) <= half_m + h[:, 2]
-        )
-        return h[near]
-
 
 def overlay_local(global_map: Costmap, local: Costmap, config: NavConfig) -> Costmap:
     """The global costmap with the local obstacles merged in (max of the costs).
