@@ -5,11 +5,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from drivers.sim.geometry import WorldGeometry
 from drivers.sim.world import load_world
 from ductd.mission.outputs import Hazard
-from ductd.mission.scoring import explored_fraction, footprint_points, mark_footprints
+from ductd.mission.scoring import (
+    explored_fraction,
+    footprint_points,
+    mark_footprints,
+    pose_error,
+)
 from ductd.mission.simrun import distinct_places
 from ductd.slam.grid import OccupancyGrid
 
@@ -42,3 +48,25 @@ def test_one_hole_marked_wall_to_wall_counts_once() -> None:
     assert distinct_places(marks, "bar") == 1
     assert distinct_places(marks, "bump") == 0
     assert math.isclose(marks[0].x_m, 1.0)
+
+
+def test_pose_error_against_known_offsets() -> None:
+    truth = np.column_stack([np.linspace(0.0, 1.0, 5), np.zeros(5), np.full(5, math.pi - 0.01)])
+    estimate = truth.copy()
+    estimate[:, 1] += [0.01, 0.02, 0.03, 0.04, 0.10]  # across the path
+    estimate[:, 2] = -math.pi + 0.01  # 0.02 rad from the truth across the wrap
+    estimate[2, 0] = math.nan  # no estimate there: left out
+    err = pose_error(estimate, truth)
+    assert err.poses == 4
+    assert err.mean_m == pytest.approx((0.01 + 0.02 + 0.04 + 0.10) / 4)
+    assert err.max_m == pytest.approx(0.10)
+    assert err.heading_rms_rad == pytest.approx(0.02)
+    steps = np.array([0.01, 0.02, 0.06])  # the error's change between the poses kept
+    assert err.jitter_rms_m == pytest.approx(math.sqrt(np.mean(steps**2)))
+
+
+def test_pose_error_refuses_what_it_cannot_compare() -> None:
+    with pytest.raises(ValueError, match="3 estimated poses against 2"):
+        pose_error(np.zeros((3, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="no pose with both"):
+        pose_error(np.full((2, 3), math.nan), np.zeros((2, 3)))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from drivers.sim.world import load_world
 from ductd.mission.bench import run_mission
 from ductd.mission.simrun import MissionFigures
 from ductd.record.replay import replay_recording
+from ductd.report.rundir import RunFileError
 from ductd.slam.mapio import read_pgm
 
 from .conftest import WORLDS
@@ -77,6 +79,32 @@ def test_the_recording_replays_into_the_same_decisions(
     close = [r for r in rows if r["replayed"] == "goal" and float(r["distance_m"]) <= 0.10]
     assert len(close) >= 0.75 * len(rows)
     assert (tmp_path / "map.pgm").is_file() and (tmp_path / "poses.txt").is_file()
+    # the run folder carries the simulation's truth: the replay is judged against it
+    truth = replayed.truth
+    assert truth is not None and truth.recorded is not None
+    assert truth.replayed.poses > 0.9 * replayed.scans
+    assert truth.replayed.mean_m <= 0.10 and truth.recorded.mean_m <= 0.10
+    assert truth.explored_fraction is not None and truth.recorded_explored_fraction is not None
+    assert abs(truth.explored_fraction - truth.recorded_explored_fraction) <= 0.05
+    accuracy = json.loads((tmp_path / "accuracy.json").read_text())
+    assert accuracy["replayed"]["mean_m"] == pytest.approx(truth.replayed.mean_m)
+
+
+def test_a_recording_without_the_truth_replays_without_a_comparison(
+    mission: tuple[MissionFigures, Path], tmp_path: Path
+) -> None:
+    """A field run's folder holds no true trajectory: nothing is compared. A simulated
+    run's ``report.json`` that does not read is named, not passed over."""
+    _, out = mission
+    field_run = tmp_path / "field"
+    shutil.copytree(out / "recording", field_run / "recording")
+    replayed = replay_recording(field_run / "recording", tmp_path / "replayed")
+    assert replayed.truth is None and not (tmp_path / "replayed" / "accuracy.json").exists()
+    for name in ("trajectory.csv", "world.toml"):
+        shutil.copy(out / name, field_run / name)
+    (field_run / "report.json").write_text('{"explored_fraction": "most"}')
+    with pytest.raises(RunFileError, match=r"report\.json.*explored_fraction"):
+        replay_recording(field_run / "recording", tmp_path / "again")
 
 
 def test_the_readme_world_is_explored_through_its_junction(tmp_path: Path) -> None:

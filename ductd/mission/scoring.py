@@ -14,6 +14,7 @@ is first eroded by one cell at the walls, and the remainder is sampled on a fine
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -68,6 +69,50 @@ def explored_fraction(
     free = np.zeros(samples.shape[0], dtype=bool)
     free[inside] = trinary[iy[inside], ix[inside]] == FREE
     return float(free.mean())
+
+
+@dataclass(frozen=True)
+class PoseError:
+    """How far estimated poses are from the true ones (the same instants)."""
+
+    poses: int
+    mean_m: float  # position error
+    p95_m: float
+    max_m: float
+    heading_rms_rad: float
+    jitter_rms_m: float  # rms change of the position error from one pose to the next
+
+    def line(self) -> str:
+        return (
+            f"pose error mean {1000 * self.mean_m:.1f} mm, p95 {1000 * self.p95_m:.1f} mm, "
+            f"max {1000 * self.max_m:.1f} mm; heading rms "
+            f"{1000 * self.heading_rms_rad:.2f} mrad; jitter rms "
+            f"{1000 * self.jitter_rms_m:.2f} mm ({self.poses} poses)"
+        )
+
+
+def pose_error(estimate: FloatArray, truth: FloatArray) -> PoseError:
+    """``PoseError`` of poses (n, 3) against the truth (n, 3); rows with a NaN are left
+    out. Headings are compared modulo a turn."""
+    est = np.asarray(estimate, dtype=np.float64).reshape(-1, 3)
+    true = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
+    if est.shape != true.shape:
+        raise ValueError(f"{est.shape[0]} estimated poses against {true.shape[0]} true ones")
+    keep = np.isfinite(est).all(axis=1) & np.isfinite(true).all(axis=1)
+    if not keep.any():
+        raise ValueError("no pose with both an estimate and the truth")
+    d = est[keep, :2] - true[keep, :2]
+    e = np.hypot(d[:, 0], d[:, 1])
+    turn = np.angle(np.exp(1j * (est[keep, 2] - true[keep, 2])))
+    step = np.hypot(*np.diff(d, axis=0).T) if d.shape[0] > 1 else np.zeros(1)
+    return PoseError(
+        poses=int(keep.sum()),
+        mean_m=float(e.mean()),
+        p95_m=float(np.percentile(e, 95)),
+        max_m=float(e.max()),
+        heading_rms_rad=float(np.sqrt(np.mean(turn**2))),
+        jitter_rms_m=float(np.sqrt(np.mean(step**2))),
+    )
 
 
 def footprint_points(

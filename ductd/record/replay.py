@@ -7,7 +7,8 @@ estimator as its motion prior), so changed fusion or SLAM settings can be tried 
 field run without the robot. Wherever the recorded mission took a new goal (its
 ``mission`` topic), the explorer is asked again on the replayed map and pose, and both
 goals are written side by side to ``decisions.csv``. Out come the map files,
-``poses.txt`` and ``decisions.csv``.
+``poses.txt`` and ``decisions.csv``; for a run of ``ductd sim``, which carries the truth,
+also ``accuracy.json``: the replayed poses and map against it (``record/truth.py``).
 
 A message that does not decode (a torn or foreign record) is counted and skipped.
 """
@@ -38,6 +39,7 @@ from ..slam.replay import poses_text
 from ..tasks.mapping import MappingTask
 from ..tasks.state import DaemonState
 from .reader import decode, iter_messages
+from .truth import TruthComparison, compare_with_truth, write_accuracy
 
 
 class _Discard:
@@ -55,6 +57,7 @@ class RecordingReplay:
     decisions: list[tuple[float, tuple[float, float], str]] = field(default_factory=list)
     out_dir: Path | None = None
     counters: dict[str, int] = field(default_factory=dict)
+    truth: TruthComparison | None = None  # a simulated run's (``record/truth.py``)
 
     def summary(self) -> str:
         skipped = sum(self.skipped.values())
@@ -111,9 +114,14 @@ def replay_recording(
     out_dir.mkdir(parents=True, exist_ok=True)
     mapping.slam.finish()
     stamps, poses = mapping.slam.trajectory()
-    write_map(out_dir, mapping.slam.build_map(), poses[:, :2], png_scale=2)
+    grid = mapping.slam.build_map()
+    write_map(out_dir, grid, poses[:, :2], png_scale=2)
     atomic_write_bytes(out_dir / "poses.txt", poses_text(stamps, poses).encode())
     atomic_write_bytes(out_dir / "decisions.csv", ("\n".join(rows) + "\n").encode())
+    run_dir = run if run.is_dir() else run.parent
+    result.truth = compare_with_truth(run_dir.parent, stamps, poses, grid, robot)
+    if result.truth is not None:
+        write_accuracy(out_dir, result.truth)
     return result
 
 

@@ -75,7 +75,14 @@ def run(args: argparse.Namespace) -> int:
                 args.log, args.out, explorer=args.explorer, progress=progress
             )
             print(f"replayed {args.log}: {replayed.summary()}")
-            print(f"wrote {args.out}/map.pgm, map.yaml, map.png, poses.txt, decisions.csv")
+            accuracy = ""
+            if replayed.truth is not None:
+                for line in replayed.truth.lines():
+                    print(line)
+                accuracy = ", accuracy.json"
+            print(
+                f"wrote {args.out}/map.pgm, map.yaml, map.png, poses.txt, decisions.csv{accuracy}"
+            )
             return 0
         if args.slam_command == "replay":
             result = replay_log(
