@@ -120,3 +120,15 @@ def test_the_readme_world_is_explored_through_its_junction(tmp_path: Path) -> No
     assert r["explored_fraction"] >= 0.95
     assert r["return_error_m"] <= 0.10
     assert r["collisions"] == 0 and r["falls"] == 0
+
+
+def test_a_branch_at_45_degrees_is_explored_and_the_robot_comes_home(tmp_path: Path) -> None:
+    """A 0.30 m branch leaving the main duct at 45 degrees: the map draws its walls as
+    staircases half a cell into it, and the way home back out of it runs through cells
+    the map alone cannot call clear (``Navigator.set_goal(squeeze=True)``)."""
+    figures = run_mission(load_world(WORLDS / "y_junction.toml"), tmp_path, timeout_s=600.0)
+    r = figures.report
+    assert r["outcome"] == "complete", r["transitions"][-3:]
+    assert r["explored_fraction"] >= 0.97
+    assert r["return_error_m"] <= 0.10
+    assert r["collisions"] == 0 and r["falls"] == 0

@@ -11,9 +11,9 @@ from pydantic import ValidationError
 from ductd.config import RobotConfig
 from ductd.nav.config import NavConfig
 from ductd.nav.controller import rollout
-from ductd.nav.costmap import MapPatch, nearest_traversable
-from ductd.nav.navigator import Navigator
-from ductd.nav.planner import GOAL_TOO_CLOSE
+from ductd.nav.costmap import COST_INSCRIBED, MapPatch, nearest_traversable, squeezed
+from ductd.nav.navigator import SQUEEZED, Navigator
+from ductd.nav.planner import GOAL_TOO_CLOSE, NOT_CONNECTED, GridPlanner
 from ductd.slam.grid import OccupancyGrid
 
 from .test_nav_costmap import IX0, IY0, RES, corridor, wall_points
@@ -343,3 +343,50 @@ def test_a_goal_the_map_moves_to_a_wall_fails_with_the_reason() -> None:
     assert nav.set_goal(float(near[0]), float(near[1])).accepted
     pose, outputs = run(nav, pose, 60.0)
     assert outputs[-1].status == "succeeded"
+
+
+def two_rooms_and_a_diagonal() -> MapPatch:
+    """Two 0.4 m rooms joined by a duct at 45 degrees drawn as the map draws it, four
+    cells across: the middle ones 0.071 m from the wall cells' centres, inside the
+    0.08 m inscribed radius by less than half a cell (cells [iy, ix], 5 cm, origin at
+    cell (0, 0))."""
+    n = 40
+    grid = np.full((n, n), 100, dtype=np.int8)
+    grid[1:9, 1:9] = 0
+    grid[28:39, 28:39] = 0
+    iy, ix = np.mgrid[0:n, 0:n]
+    grid[(iy - ix >= -1) & (iy - ix <= 2) & (iy >= 6) & (iy <= 30)] = 0
+    return MapPatch(0, 0, RES, grid)
+
+
+def test_squeezed_opens_only_the_cells_the_map_cannot_rule_out() -> None:
+    nav = Navigator(CONFIG)
+    nav.update_map(two_rooms_and_a_diagonal(), 0.0)
+    costmap = nav.global_map.costmap()
+    assert costmap is not None
+    tight = squeezed(costmap, CONFIG)
+    opened = (costmap.cost == COST_INSCRIBED) & (tight.cost < COST_INSCRIBED)
+    rows, cols = np.nonzero(opened)
+    # the two middle rows of the diagonal's cells only (the outer ones touch a wall cell)
+    assert len(rows) > 20 and np.isin(rows - cols, (0, 1)).all()
+    assert np.allclose(costmap.clearance_m[opened], 0.05 * math.sqrt(2), atol=1e-6)
+    unchanged = ~opened
+    assert (tight.cost[unchanged] == costmap.cost[unchanged]).all()
+    start, goal = (0.25, 0.25), (1.65, 1.65)
+    assert NOT_CONNECTED in GridPlanner(CONFIG).plan(costmap, start, goal).reason
+    assert GridPlanner(CONFIG).plan(tight, start, goal).ok
+
+
+def test_a_squeezed_goal_is_planned_through_the_diagonal_and_others_fail() -> None:
+    """``squeeze`` (the way home) plans through cells the map cannot rule out, and says
+    so; without it the goal fails with the planner's reason."""
+    for squeeze in (False, True):
+        nav = Navigator(CONFIG)
+        nav.update_map(two_rooms_and_a_diagonal(), 0.0)
+        assert nav.set_goal(1.65, 1.65, squeeze=squeeze).accepted
+        nav.step(0.0, (0.25, 0.25, math.pi / 4), (0.0, 0.0))
+        if squeeze:
+            assert nav.status != "failed" and nav.reason == SQUEEZED
+            assert len(nav.path) > 10 and math.dist(nav.path[-1], (1.65, 1.65)) < 1e-9
+        else:
+            assert nav.status == "failed" and NOT_CONNECTED in nav.reason

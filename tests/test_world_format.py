@@ -23,6 +23,7 @@ EXPECTED_WORLDS = {
     "hazard_hole",
     "loop",
     "crossroad",
+    "y_junction",
 }
 ROBOT_LENGTH_M, ROBOT_WIDTH_M = 0.22, 0.16
 

@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -255,6 +255,25 @@ class Costmap:
         if allow_unknown:
             return np.asarray((self.cost < COST_INSCRIBED) | (self.cost == COST_UNKNOWN), bool)
         return np.asarray(self.cost < COST_INSCRIBED, dtype=bool)
+
+
+def squeezed(costmap: Costmap, config: NavConfig) -> Costmap:
+    """``costmap`` with the cells the map cannot rule out made passable, at the highest
+    cost a passable cell has: those within the inscribed radius of an obstacle cell's
+    centre (``COST_INSCRIBED``) by less than half a cell, where the obstacle may lie at
+    the far side of its cell. A duct at an angle to the grid has its walls drawn as a
+    staircase up to half a cell diagonal inside it: a 0.30 m duct at 45 degrees keeps a
+    single chain of cells outside the inscribed radius, which one misplaced wall cell
+    cuts. For a last-resort plan (the way home): the follower's checks against the laser
+    points still decide whether the robot fits."""
+    doubt = (costmap.cost == COST_INSCRIBED) & (
+        costmap.clearance_m > config.inscribed_radius_m - costmap.resolution_m / 2.0
+    )
+    if not doubt.any():
+        return costmap
+    cost = costmap.cost.copy()
+    cost[doubt] = COST_INSCRIBED - 1
+    return replace(costmap, cost=cost)
 
 
 def rows_where(xy: FloatArray, mask: BoolArray) -> FloatArray:

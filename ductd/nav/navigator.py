@@ -75,8 +75,10 @@ from .costmap import (
     nearest_traversable,
     overlay_local,
     place_lattice,
+    squeezed,
 )
 from .planner import (
+    NOT_CONNECTED,
     GridPlanner,
     PlanResult,
     centre_path,
@@ -88,6 +90,12 @@ from .recovery import DONE, FAILED, RUNNING, DeadEndRecovery, ProgressChecker, R
 
 FloatArray = npt.NDArray[np.float64]
 Pose = tuple[float, float, float]
+
+#: ``reason`` while the path runs through cells the map cannot rule out (``squeeze``).
+SQUEEZED = (
+    "the map holds no path: planned through cells less than half a cell too close to a "
+    "wall, where the laser decides"
+)
 
 STATUSES = ("idle", "planning", "following", "recovering", "succeeded", "failed")
 ARM_SWEEP = "sweep"
@@ -159,6 +167,8 @@ class Navigator:
         self.global_map = GlobalCostmap(cfg, self.hazards)
         self.local = LocalCostmap(cfg, self.hazards)
         self.planner = GridPlanner(cfg)
+        self._squeeze_planner = GridPlanner(cfg)  # its own graph cache (``squeezed`` maps)
+        self._squeeze = False  # the current goal's (``set_goal``)
         self.follower = PathFollower(cfg)
         self.driven = DrivenFloor(cfg.resolution_m)
         self.footprint_floor = DrivenFloor(cfg.resolution_m)  # the body's cells only
@@ -393,12 +403,20 @@ class Navigator:
     # ------------------------------------------------------------------ goals
 
     def set_goal(
-        self, x: float, y: float, yaw: float | None = None, *, heading_required: bool = True
+        self,
+        x: float,
+        y: float,
+        yaw: float | None = None,
+        *,
+        heading_required: bool = True,
+        squeeze: bool = False,
     ) -> GoalReply:
         """Accept a goal (map frame) or refuse it with the reason, changing nothing.
         ``heading_required`` False makes ``yaw`` a wish: the robot turns to it on arrival
         where the turn fits, and otherwise arrives facing as it is (the explorer asking
-        to look somewhere, in a duct too narrow to turn in)."""
+        to look somewhere, in a duct too narrow to turn in). ``squeeze``: where the map
+        holds no path, plan through the cells it cannot rule out (``costmap.squeezed``)
+        before failing; for the way home, where failing ends the mission away from it."""
         for name, value in (("x", x), ("y", y)):
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 return GoalReply(False, f"goal {name} must be a finite number, got {value!r}")
@@ -424,6 +442,7 @@ class Navigator:
         self.path = _EMPTY
         self.follower.clear()
         self.follower.heading_required = heading_required
+        self._squeeze = squeeze
         self.recovery.reset()
         self._dead_end = None
         self._next_replan_s = -math.inf
@@ -711,6 +730,15 @@ class Navigator:
         if result is None:
             result = self.planner.plan(gmap, pose[:2], goal)
             self.plan_costmap = gmap
+        searched = self.plan_costmap
+        if not result.ok and self._squeeze and NOT_CONNECTED in result.reason and searched:
+            tight = squeezed(searched, cfg)
+            if tight is not searched:
+                through = self._squeeze_planner.plan(tight, pose[:2], goal)
+                if through.ok:
+                    result = through
+                    self.plan_costmap = tight
+                    self.reason = SQUEEZED
         self.plan_count += 1
         if not result.ok:
             self._fail(result.reason)

@@ -126,8 +126,8 @@ class GridPlanner:
             return PlanResult(
                 False,
                 f"no path from ({start[0]:.2f}, {start[1]:.2f}) to ({goal[0]:.2f}, "
-                f"{goal[1]:.2f}): the goal is not connected to the start (blocked by "
-                "obstacles, hazards or unknown space)",
+                f"{goal[1]:.2f}): {NOT_CONNECTED} (blocked by obstacles, hazards or "
+                "unknown space)",
             )
         first = int(reached[0])
         nodes = _walk_tree(pred, first, goal_node)
@@ -252,6 +252,9 @@ def _walk_tree(pred: npt.NDArray[np.int32], start: int, goal: int) -> IntArray:
         nodes.append(node)
     return np.asarray(nodes, dtype=np.intp)
 
+
+#: ``GridPlanner.plan``'s words when no path joins the start and the goal.
+NOT_CONNECTED = "the goal is not connected to the start"
 
 #: ``goal_problem``'s words for a goal within the inscribed radius of a wall or hazard.
 GOAL_TOO_CLOSE = "too close to a wall or hazard"

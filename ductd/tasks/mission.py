@@ -46,7 +46,7 @@ from ..bus.session import PolledSubscription, Publisher
 from ..fusion.estimator import PoseEstimator
 from ..mission.outputs import Hazard
 from ..nav.costmap import MapPatch, nearest_traversable, scan_end_points
-from ..nav.navigator import Navigator, NavOutput
+from ..nav.navigator import SQUEEZED, Navigator, NavOutput
 from ..slam.grid import OccupancyGrid
 from ..slam.se2 import compose, inverse, transform_points
 from .arm import ArmControl
@@ -393,6 +393,10 @@ class MissionTask:
         motors = self.state.motors
         velocity = (motors.v_m_s, motors.w_rad_s) if motors is not None else (0.0, 0.0)
         out = self.navigator.step(now_s, pose, velocity)
+        before = self._last_output
+        if out.reason == SQUEEZED and (before is None or before.reason != SQUEEZED):
+            self.state.counters["mission_squeezed_plans"] += 1
+            self.events.emit("info", "mission", f"on the way home: {SQUEEZED}")
         self._last_output = out
         self.arm.request("retract" if out.arm == "retract" else "sweep")
         self._send_velocity(out.v_m_s, out.w_rad_s)
@@ -440,7 +444,7 @@ class MissionTask:
             yaw = getattr(decision, "yaw_rad", None) if decision is not None else None
             self._goal_to(now_s, action.x_m, action.y_m, yaw)
         elif isinstance(action, fsm.NavigateHome):
-            self._goal_to(now_s, 0.0, 0.0)
+            self._goal_to(now_s, 0.0, 0.0, squeeze=True)
         elif isinstance(action, (fsm.TurnAround, fsm.RotateRecovery)):
             self._manoeuvre = True
             nav.start_dead_end_recovery(now_s)
@@ -463,13 +467,19 @@ class MissionTask:
                 x, y, _ = self._pose()
                 self.record.hazards.append(Hazard("stuck", x, y, now_s))
 
-    def _goal_to(self, now_s: float, x: float, y: float, yaw: float | None = None) -> None:
+    def _goal_to(
+        self, now_s: float, x: float, y: float, yaw: float | None = None, *, squeeze: bool = False
+    ) -> None:
+        """Navigate to a goal; ``squeeze`` (the way home): through the cells the map
+        cannot rule out when it holds no other path (``Navigator.set_goal``)."""
         self._refresh_map_towards(x, y)
-        reply = self.navigator.set_goal(x, y, yaw, heading_required=False)
+        reply = self.navigator.set_goal(x, y, yaw, heading_required=False, squeeze=squeeze)
         if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
             # an explorer's goal at a wall (the mean of an opening beside a corner, the
             # start pose after drift): the nearest cell the robot's centre may be on
-            reply = self.navigator.set_goal(near[0], near[1], yaw, heading_required=False)
+            reply = self.navigator.set_goal(
+                near[0], near[1], yaw, heading_required=False, squeeze=squeeze
+            )
         self._goal = (x, y)
         self.record.goals += 1
         if not reply.accepted:
