@@ -112,23 +112,23 @@ def test_the_readme_world_is_explored_through_its_junction(tmp_path: Path) -> No
     into the branch at the junction (8 mm to spare for the swept circle on the
     centrelines), explore it and come back round the corner with its arm against the
     walls."""
-    figures = run_mission(load_world(WORLDS / "t_junction.toml"), tmp_path, timeout_s=900.0)
-    r = figures.report
-    assert r["outcome"] == "complete", r["transitions"][-3:]
     # 96.6-98.9 % measured: the far end of the main duct is seen at grazing angles only
     # (the issue's 0.99 is not met yet)
-    assert r["explored_fraction"] >= 0.95
-    assert r["return_error_m"] <= 0.10
-    assert r["collisions"] == 0 and r["falls"] == 0
+    explored_and_home(WORLDS / "t_junction.toml", tmp_path, 900.0, min_explored=0.95)
 
 
 def test_a_branch_at_45_degrees_is_explored_and_the_robot_comes_home(tmp_path: Path) -> None:
     """A 0.30 m branch leaving the main duct at 45 degrees: the map draws its walls as
     staircases half a cell into it, and the way home back out of it runs through cells
     the map alone cannot call clear (``Navigator.set_goal(squeeze=True)``)."""
-    figures = run_mission(load_world(WORLDS / "y_junction.toml"), tmp_path, timeout_s=600.0)
-    r = figures.report
+    explored_and_home(WORLDS / "y_junction.toml", tmp_path, 600.0, min_explored=0.97)
+
+
+def explored_and_home(world: Path, out: Path, timeout_s: float, *, min_explored: float) -> None:
+    """A Map Edge mission on ``world`` completes, explores at least ``min_explored`` of
+    the floor, ends within 0.10 m of the start, and touches and falls nowhere."""
+    r = run_mission(load_world(world), out, timeout_s=timeout_s).report
     assert r["outcome"] == "complete", r["transitions"][-3:]
-    assert r["explored_fraction"] >= 0.97
+    assert r["explored_fraction"] >= min_explored
     assert r["return_error_m"] <= 0.10
     assert r["collisions"] == 0 and r["falls"] == 0
