@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from drivers.sim import raycast
@@ -139,6 +139,8 @@ def test_nearest_segments_first_gives_the_ranges_of_every_pair_tried(
     centre=st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0)),
     radius_m=st.floats(0.01, 4.0),
 )
+# a distance that rounds down onto the radius: the segment's box misses the query's by 3e-21
+@example(segments=[(0.0, -3.2399368022057636e-21, 0.0, -1.0)], centre=(0.0, 1.0), radius_m=1.0)
 def test_the_index_keeps_every_segment_within_the_radius(
     segments: list[tuple[float, float, float, float]],
     centre: tuple[float, float],

@@ -131,15 +131,23 @@ def _nearest_hits(
     return np.min(t, axis=0, initial=np.inf, where=hit)
 
 
+#: ``segments_near``'s margin beyond the radius (m): far above rounding, far below a wall.
+NEAR_PAD_M = 1e-9
+
+
 def segments_near(
     segments: FloatArray,
     index: SpatialIndex,
     origin_xy: tuple[float, float],
     radius_m: float,
 ) -> FloatArray:
-    """The rows of ``segments`` that may lie within ``radius_m`` of ``origin_xy``."""
+    """The rows of ``segments`` that may lie within ``radius_m`` of ``origin_xy``.
+
+    The box is ``NEAR_PAD_M`` wider than the radius: a distance computed in floating
+    point can round down onto the radius for a segment whose box misses it by 1e-21 m."""
     ox, oy = origin_xy
-    rows = index.query(ox - radius_m, oy - radius_m, ox + radius_m, oy + radius_m)
+    reach = radius_m + NEAR_PAD_M
+    rows = index.query(ox - reach, oy - reach, ox + reach, oy + reach)
     return segments[np.asarray(rows, dtype=np.intp)]
 
 
