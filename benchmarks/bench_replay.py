@@ -48,7 +48,7 @@ def replay_one(run_dir: Path, out_root: Path) -> Row:
     cpu_s = usage.ru_utime + usage.ru_stime - cpu0
     truth = replayed.truth
     if truth is None:
-        raise SystemExit(f"bench_replay: {run_dir} holds no true trajectory (trajectory.csv)")
+        raise RuntimeError(f"{run_dir}: no true trajectory in trajectory.csv (a field run?)")
     return Row(
         run=run_dir.name,
         scans=replayed.scans,
@@ -76,8 +76,8 @@ def main() -> int:
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
     for run in args.runs:
-        if not (run / "recording").is_dir():
-            parser.error(f"{run}: no recording/ folder (a run folder of ductd sim?)")
+        if not (run / "recording").is_dir() or not (run / "trajectory.csv").is_file():
+            parser.error(f"{run}: no recording/ or trajectory.csv (a run folder of ductd sim?)")
     with tempfile.TemporaryDirectory(prefix="bench-replay-") as tmp:
         out_root = args.out or Path(tmp)
         out_root.mkdir(parents=True, exist_ok=True)

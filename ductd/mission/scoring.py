@@ -139,6 +139,14 @@ def mark_footprints(grid: OccupancyGrid, poses: FloatArray, body_xy: FloatArray)
     grid.mark_free(np.column_stack([x.ravel(), y.ravel()]))
 
 
+def mark_body_floor(
+    grid: OccupancyGrid, poses: FloatArray, front_m: float, rear_m: float, width_m: float
+) -> None:
+    """Mark free in ``grid`` the floor a body of this size stood on at every pose (n, 3),
+    as a mission's final map is scored."""
+    mark_footprints(grid, poses, footprint_points(front_m, rear_m, width_m, grid.resolution_m))
+
+
 def path_length_m(xy: FloatArray) -> float:
     """Length of a polyline (n, 2)."""
     xy = np.asarray(xy, dtype=np.float64)

@@ -23,7 +23,7 @@ from ..slam.grid import OccupancyGrid
 from ..slam.mapio import atomic_write_bytes
 from .outputs import Hazard, write_run_outputs
 from .run import MissionOptions
-from .scoring import explored_fraction, footprint_points, mark_footprints
+from .scoring import explored_fraction, mark_body_floor
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,7 @@ def final_grid(options: MissionOptions, robot: RobotConfig) -> OccupancyGrid:
     slam.finish()
     grid = slam.build_map()
     body = robot.body
-    body_xy = footprint_points(body.front_m, body.rear_m, body.width_m, grid.resolution_m)
-    mark_footprints(grid, slam.trajectory()[1], body_xy)
+    mark_body_floor(grid, slam.trajectory()[1], body.front_m, body.rear_m, body.width_m)
     return grid
 
 

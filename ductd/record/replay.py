@@ -118,8 +118,8 @@ def replay_recording(
     write_map(out_dir, grid, poses[:, :2], png_scale=2)
     atomic_write_bytes(out_dir / "poses.txt", poses_text(stamps, poses).encode())
     atomic_write_bytes(out_dir / "decisions.csv", ("\n".join(rows) + "\n").encode())
-    run_dir = run if run.is_dir() else run.parent
-    result.truth = compare_with_truth(run_dir.parent, stamps, poses, grid, robot)
+    recording_dir = run if run.is_dir() else run.parent
+    result.truth = compare_with_truth(recording_dir.parent, stamps, poses, grid, robot)
     if result.truth is not None:
         write_accuracy(out_dir, result.truth)
     return result

@@ -4,7 +4,7 @@ A ``ductd sim`` run folder holds the true trajectory (``trajectory.csv``'s ``gt_
 columns), the world (``world.toml``) and what the mission scored (``report.json``). A
 replay of its recording then says how far the replayed poses are from the truth and how
 much of the reachable floor the replayed map holds as free, beside the recorded run's
-own figures: a changed fusion or SLAM setting is judged on a recorded mission in seconds,
+own figures: a changed fusion or SLAM setting is judged on a recorded mission in minutes,
 without running the mission again. A field run carries no truth, and gets none of this.
 """
 
@@ -26,8 +26,7 @@ from ..config import RobotConfig
 from ..mission.scoring import (
     PoseError,
     explored_fraction,
-    footprint_points,
-    mark_footprints,
+    mark_body_floor,
     pose_error,
 )
 from ..report.rundir import RunFileError, read_summary
@@ -97,11 +96,7 @@ def compare_with_truth(
         floor = WorldGeometry(world).reachable_floor(robot.body.width_m)
         scored = grid.copy()  # the floor the robot stood on is free, as in the mission's
         body = robot.body
-        mark_footprints(
-            scored,
-            poses,
-            footprint_points(body.front_m, body.rear_m, body.width_m, grid.resolution_m),
-        )
+        mark_body_floor(scored, poses, body.front_m, body.rear_m, body.width_m)
         fraction = explored_fraction(scored, floor, (world.start.x, world.start.y, world.start.yaw))
     return TruthComparison(replayed_error, recorded_error, fraction, _recorded_fraction(run_dir))
 
