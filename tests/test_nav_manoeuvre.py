@@ -275,3 +275,39 @@ def test_skewed_in_a_narrow_duct_the_follower_straightens_up() -> None:
     assert math.hypot(end[0] - 0.8, end[1]) <= CONFIG.xy_goal_tolerance_m + 0.01
     assert manoeuvred
     assert worst > 0.0
+
+
+def test_a_goal_too_near_the_wall_to_reach_head_on_is_reached_by_a_manoeuvre() -> None:
+    """0.5 m duct, the goal 0.10 m from its wall and the robot coming at it at 0.98 rad to
+    the wall: its front corner would cross the wall before the axle reached the goal, so
+    it stops blocked 5 cm short (the goal's tolerance: 3 cm). Along the duct the body
+    fits there (0.08 m half width). A manoeuvre to the goal itself, however near it is,
+    turns the robot and puts it on the goal without touching the wall."""
+    h = 0.25
+    interior = Polygon([(-1.5, -h), (1.5, -h), (1.5, h), (-1.5, h)])
+    xs = np.arange(-1.5, 1.5, 0.005)
+    points = np.vstack([np.column_stack([xs, np.full_like(xs, s * h)]) for s in (1.0, -1.0)])
+    goal = (0.0, h - 0.10)
+    start = (-0.10, 0.0, math.atan2(goal[1], 0.10))
+    path = np.column_stack([np.linspace(start[0], goal[0], 16), np.linspace(0.0, goal[1], 16)])
+    tolerance_m = 0.03
+    follower = PathFollower(CONFIG.model_copy(update={"xy_goal_tolerance_m": tolerance_m}))
+    follower.set_path(path)
+
+    def local_at(x: float, y: float) -> LocalCostmap:
+        local = LocalCostmap(CONFIG, HazardLayer())
+        local.add_points(0.0, points, (x, y))
+        local.build((x, y))
+        return local
+
+    end, mode, worst, manoeuvred = drive(
+        follower,
+        start,
+        local_at,
+        lambda p: np.asarray(np.abs(p[:, 0]) <= 0.3, dtype=bool),
+        interior,
+    )
+    assert mode == "arrived"
+    assert math.hypot(end[0] - goal[0], end[1] - goal[1]) <= tolerance_m + 0.005
+    assert manoeuvred
+    assert worst > 0.0

@@ -92,7 +92,7 @@ ESCAPE_LEG_DONE_M = 0.005
 MANOEUVRE_AHEAD_M = 0.45
 #: ... and is not searched for a target nearer than this, nor away from a bend: where the
 #: path from this far behind the progress point to the target turns less than this (the
-#: directions measured over a few centimetres).
+#: directions measured over a few centimetres). The goal is a target wherever it is.
 MANOEUVRE_MIN_M = 0.1
 MANOEUVRE_BEND_BEHIND_M = 0.15
 MANOEUVRE_MIN_BEND_RAD = 0.6
@@ -619,7 +619,7 @@ class PathFollower:
         turns less than ``MANOEUVRE_MIN_BEND_RAD``) unless the robot is skewed to the path
         (by ``MANOEUVRE_MIN_SKEW_RAD`` to 90 degrees: in a narrow duct it can then neither
         drive on nor turn straight), or when the target would be nearer than
-        ``MANOEUVRE_MIN_M``."""
+        ``MANOEUVRE_MIN_M``; neither applies to the goal itself."""
         if len(self.path) < 2:
             return None
         i = max(self.index, 0)
@@ -635,15 +635,18 @@ class PathFollower:
         ):
             j += 1
         xy = (float(self.path[j, 0]), float(self.path[j, 1]))
-        if math.hypot(xy[0] - pose[0], xy[1] - pose[1]) < MANOEUVRE_MIN_M:
+        # the goal itself is a target however near and wherever it lies: blocked on the
+        # way in, the robot may be facing a wall the goal is too near to reach head on
+        at_goal = j == last
+        if not at_goal and math.hypot(xy[0] - pose[0], xy[1] - pose[1]) < MANOEUVRE_MIN_M:
             return None
         behind = self._direction_at(self._arc[i] - MANOEUVRE_BEND_BEHIND_M)
         ahead = self._direction_at(self._arc[j] - 2 * MANOEUVRE_DIRECTION_M)
         skew = abs(wrap(pose[2] - self._direction_at(self._arc[i])))
         bend = abs(wrap(ahead - behind)) >= MANOEUVRE_MIN_BEND_RAD
-        if not bend and not MANOEUVRE_MIN_SKEW_RAD <= skew <= math.pi / 2:
+        if not (bend or at_goal or MANOEUVRE_MIN_SKEW_RAD <= skew <= math.pi / 2):
             return None  # no bend, not skewed: backing, replanning and recovery do the rest
-        if j == last:  # the goal: any heading unless one is required
+        if at_goal:  # any heading unless one is required
             return xy, self.goal_yaw if self.heading_required else None
         d = self.path[j + 1] - self.path[j]
         return xy, math.atan2(d[1], d[0])
