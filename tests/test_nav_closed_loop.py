@@ -112,3 +112,25 @@ def test_a_hazard_across_a_wide_duct_ends_the_duct(kind: str) -> None:
     back = loop.run_goal((0.1, -0.05), reachable=True, timeout_s=150.0)
     assert back.status == "succeeded", back.reason
     assert back.collisions == 0 and back.falls == 0
+
+
+def test_a_goal_beside_a_marked_trapdoor_is_reached() -> None:
+    """bench_nav's gen-106: a junction whose east exit is a trapdoor, its edge marked by the
+    arm as a row of hole discs; the goal 0.14 m short of the marks, where the body fits
+    only along them. The map's costmap holds the discs' cells as lethal too; taken for
+    walls the local costmap had forgotten (less half a cell, as such walls are), they grew
+    every disc by 2.5 cm for the manoeuvres, whose steps were then refused at once: the
+    robot backed and drove at the goal over and over until the recoveries ran out."""
+    from .navsim import ClosedLoop
+
+    world = generate_world(
+        106, total_length_m=45.0, loops=True, trapdoors=1, bars=1, bumps=1, narrow_branches=1
+    )
+    loop = ClosedLoop(world, seed=3)
+    loop.sim.place_in_map(1.70, -3.40, 1.5708)  # in the duct south of the junction
+    marks = [(2.064 + 0.0043 * k, -2.819 - 0.0498 * k) for k in range(8)]
+    for x, y in marks:  # where the arm found the trapdoor's edge in the benchmark
+        loop.navigator.hazards.mark("hole", (x, y), 0.05)
+    outcome = loop.run_goal((1.93, -2.97), reachable=True, timeout_s=120.0)
+    assert outcome.status == "succeeded", outcome.reason
+    assert outcome.collisions == 0 and outcome.falls == 0

@@ -124,6 +124,9 @@ WALL_CONTACT_TURN_S = 2.0
 #: forgot (``_forgotten_wall_clearance``); farther than a cell and the map's and the laser
 #: points' offsets (a few centimetres), so a wall both hold is never counted twice.
 FORGOTTEN_WALL_M = 0.15
+#: A map cell whose centre is within this many cells of a hazard disc is the disc's (half
+#: the cell's diagonal: every cell the disc reaches into), not a wall.
+HAZARD_CELL_REACH = math.sqrt(0.5)
 #: After a "blocked" from the follower, replan at most this often.
 BLOCKED_REPLAN_S = 1.0
 #: A scan this much early for the local costmap's update period still counts (a third of
@@ -607,6 +610,11 @@ class Navigator:
             half = self.config.local_size_m / 2.0
             near = (np.abs(centres - np.asarray(self._pose[:2])) <= half).all(axis=1)
             centres = centres[near]
+            if len(centres) and len(self.hazards):
+                # the cells a hazard disc made lethal: the local costmap holds the disc
+                # itself, exactly (these cells, less half a cell, would grow it by 2.5 cm)
+                reach = gmap.resolution_m * HAZARD_CELL_REACH
+                centres = centres[self.hazards.capped_distance_m(centres, 2 * reach) > reach]
             if len(centres):
                 centres = centres[self.local.nearest_point_m(centres) > FORGOTTEN_WALL_M]
             self._forgotten = (key, cKDTree(centres) if len(centres) else None)
