@@ -56,6 +56,25 @@ def bend_local(width_m: float, centre: tuple[float, float] = (0.0, 0.0)) -> Loca
     return local
 
 
+def straight_duct(
+    half_width_m: float,
+) -> tuple[Polygon, Callable[[float, float], LocalCostmap]]:
+    """A straight duct along x from -1.5 to 1.5 m, its walls seen as points every 5 mm:
+    its floor, and the local costmap built around a position."""
+    h = half_width_m
+    interior = Polygon([(-1.5, -h), (1.5, -h), (1.5, h), (-1.5, h)])
+    xs = np.arange(-1.5, 1.5, 0.005)
+    points = np.vstack([np.column_stack([xs, np.full_like(xs, s * h)]) for s in (1.0, -1.0)])
+
+    def local_at(x: float, y: float) -> LocalCostmap:
+        local = LocalCostmap(CONFIG, HazardLayer())
+        local.add_points(0.0, points, (x, y))
+        local.build((x, y))
+        return local
+
+    return interior, local_at
+
+
 def true_clearance(interior: Polygon, pose: tuple[float, float, float]) -> float:
     """Distance from the footprint rectangle to the walls; 0 when it crosses them."""
     x, y, yaw = pose
@@ -248,21 +267,11 @@ def test_skewed_in_a_narrow_duct_the_follower_straightens_up() -> None:
     """0.25 m straight duct, the robot 0.35 rad off the duct's axis (its front corner
     1 cm from the wall): no arc ahead fits and no turn in place does, yet partial turns
     and short legs put it straight, and it drives on to the goal."""
-    width = 0.25
-    h = width / 2.0
-    interior = Polygon([(-1.5, -h), (1.5, -h), (1.5, h), (-1.5, h)])
-    xs = np.arange(-1.5, 1.5, 0.005)
-    points = np.vstack([np.column_stack([xs, np.full_like(xs, s * h)]) for s in (1.0, -1.0)])
+    interior, local_at = straight_duct(0.25 / 2.0)
     path = np.column_stack([np.linspace(-0.4, 0.8, 49), np.zeros(49)])
     follower = PathFollower(CONFIG)
     follower.set_path(path)
     assert true_clearance(interior, (0.0, 0.0, 0.35)) < 0.015
-
-    def local_at(x: float, y: float) -> LocalCostmap:
-        local = LocalCostmap(CONFIG, HazardLayer())
-        local.add_points(0.0, points, (x, y))
-        local.build((x, y))
-        return local
 
     end, mode, worst, manoeuvred = drive(
         follower,
@@ -284,22 +293,13 @@ def test_a_goal_too_near_the_wall_to_reach_head_on_is_reached_by_a_manoeuvre() -
     fits there (0.08 m half width). A manoeuvre to the goal itself, however near it is,
     turns the robot and puts it on the goal without touching the wall."""
     h = 0.25
-    interior = Polygon([(-1.5, -h), (1.5, -h), (1.5, h), (-1.5, h)])
-    xs = np.arange(-1.5, 1.5, 0.005)
-    points = np.vstack([np.column_stack([xs, np.full_like(xs, s * h)]) for s in (1.0, -1.0)])
+    interior, local_at = straight_duct(h)
     goal = (0.0, h - 0.10)
     start = (-0.10, 0.0, math.atan2(goal[1], 0.10))
     path = np.column_stack([np.linspace(start[0], goal[0], 16), np.linspace(0.0, goal[1], 16)])
     tolerance_m = 0.03
     follower = PathFollower(CONFIG.model_copy(update={"xy_goal_tolerance_m": tolerance_m}))
     follower.set_path(path)
-
-    def local_at(x: float, y: float) -> LocalCostmap:
-        local = LocalCostmap(CONFIG, HazardLayer())
-        local.add_points(0.0, points, (x, y))
-        local.build((x, y))
-        return local
-
     end, mode, worst, manoeuvred = drive(
         follower,
         start,
