@@ -597,7 +597,8 @@ class Navigator:
         """Distance from points (n, 2) to the global costmap's wall cells near the robot
         that the local costmap holds no laser point near (``FORGOTTEN_WALL_M``: seen
         longer ago than its history, or from outside its window), less half a cell (the
-        wall may lie anywhere in it); inf where there are none."""
+        wall may lie anywhere in it); inf where there are none. A hazard disc's cells are
+        not walls (``HAZARD_CELL_REACH``): the local costmap holds the disc itself."""
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         gmap, local = self.global_map.costmap(), self.local.costmap
         if gmap is None or local is None or self._pose is None:
