@@ -270,7 +270,11 @@ def test_a_failing_summary_does_not_stop_the_pings(
 
     async def main() -> None:
         task = asyncio.create_task(run_notifier(summary, notifier=notifier, status_every_s=0.1))
-        await asyncio.sleep(0.35)
+        # five pings (every 50 ms), however long a busy machine takes to send them
+        deadline = asyncio.get_running_loop().time() + 10.0
+        while len(systemd.times_of("WATCHDOG=1")) < 5:
+            assert asyncio.get_running_loop().time() < deadline, "the pings stopped"
+            await asyncio.sleep(0.05)
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
