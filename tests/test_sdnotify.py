@@ -70,10 +70,13 @@ class FakeSystemd:
             time.sleep(0.01)
         return self.datagrams()
 
-    def wait_for_field(self, field: str, timeout_s: float = 2.0) -> list[tuple[float, list[str]]]:
-        """Every datagram, once one with ``field`` has arrived (the sender may be done first)."""
+    def wait_for_field(
+        self, field: str, timeout_s: float = 2.0, count: int = 1
+    ) -> list[tuple[float, list[str]]]:
+        """Every datagram, once ``count`` with ``field`` have arrived (the sender may be done
+        first)."""
         deadline = time.monotonic() + timeout_s
-        while not self.times_of(field) and time.monotonic() < deadline:
+        while len(self.times_of(field)) < count and time.monotonic() < deadline:
             time.sleep(0.01)
         return self.datagrams()
 
@@ -271,10 +274,7 @@ def test_a_failing_summary_does_not_stop_the_pings(
     async def main() -> None:
         task = asyncio.create_task(run_notifier(summary, notifier=notifier, status_every_s=0.1))
         # five pings (every 50 ms), however long a busy machine takes to send them
-        deadline = asyncio.get_running_loop().time() + 10.0
-        while len(systemd.times_of("WATCHDOG=1")) < 5:
-            assert asyncio.get_running_loop().time() < deadline, "the pings stopped"
-            await asyncio.sleep(0.05)
+        await asyncio.to_thread(systemd.wait_for_field, "WATCHDOG=1", 8.0, 5)
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
