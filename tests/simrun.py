@@ -24,17 +24,10 @@ from ductd.bus.codec import MessageError
 from ductd.bus.messages import VelocityCommand
 from ductd.bus.session import Bus, decode_any, endpoint_config, open_bus
 from ductd.clock import SimClock
-from ductd.config import LimitsConfig, RobotConfig
+from ductd.config import RobotConfig
 from ductd.daemon import RunResult, run_daemon
 
 DriveFn = Callable[[Bus, float], VelocityCommand | None]
-
-#: The motors' deadman of a test robot that brings no config of its own. The operator's
-#: commands come from another session, paced by the real clock, while the daemon runs at
-#: ``time_scale`` times real time: on a busy machine a 60 ms stall of the operator is half
-#: a simulated second at 8x, which the default 0.5 s deadman would take for a lost link,
-#: stopping a robot the test means to drive. Tests of the deadman set their own.
-OPERATOR_DEADMAN_S = 2.0
 
 
 @dataclass
@@ -105,9 +98,8 @@ def run_sim(
     daemon_options: dict[str, Any] | None = None,
     **sim_settings: Any,
 ) -> Recorded:
-    """Run ``duration_s`` simulated seconds; record every message the daemon published.
-    Without ``robot``, the default robot with a deadman of ``OPERATOR_DEADMAN_S``."""
-    robot = robot or RobotConfig(limits=LimitsConfig(deadman_s=OPERATOR_DEADMAN_S))
+    """Run ``duration_s`` simulated seconds; record every message the daemon published."""
+    robot = robot or RobotConfig()
     sim = SimConfig.model_validate({"time_scale": time_scale, "world": world_path, **sim_settings})
     world = load_world(world_path)
     messages: dict[str, list[Any]] = collections.defaultdict(list)
