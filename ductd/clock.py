@@ -126,6 +126,10 @@ class SimClock:
     #: 20 and 10 Hz meet at the same instants, except for the last bits of their float
     #: sums, and one step of the clock instead of several serves them.
     COALESCE_S = 1e-6
+    #: Paced and behind: at most this many turns of the event loop are waited for it to
+    #: fall idle before the next instant is served anyway (a task that never stops
+    #: yielding must not stop the clock).
+    CATCH_UP_SPINS = 50
 
     def __init__(self, *, time_scale: float = 1.0, fast_forward: bool = False) -> None:
         if not time_scale > 0.0:
@@ -141,7 +145,7 @@ class SimClock:
         self._wake_before_s = math.inf
         #: Paced: the timer that serves the next wake-up, and the anchors its due time
         #: was computed from (a new earlier waiter moves the timer).
-        self._timer: asyncio.TimerHandle | None = None
+        self._timer: asyncio.Handle | None = None
         self._wall0_s = 0.0
         self._sim0_s = 0.0
         self._busy = 0
@@ -244,31 +248,49 @@ class SimClock:
             self._disarm()
 
     def _serve_paced(self, loop: asyncio.AbstractEventLoop) -> bool:
-        """Wake every wake-up that is due, then set the timer for the next one; False
-        (no timer set) when there is nothing to wait for or time is held."""
+        """Wake the wake-ups of the next instant if it is due, and set the timer that
+        serves the one after; False (no timer set) when there is nothing to wait for or
+        time is held.
+
+        Behind the wall clock (a stalled loop), the next instant is served only once the
+        tasks just woken have run (``_on_catch_up``): a task woken late still gets to
+        ask for its next tick before time passes it, as in fast-forward.
+        """
         self._disarm()
-        while True:
-            self._drop_cancelled()
-            if not self._waiters or self._busy:
-                return False
-            t_next = self._waiters[0][0]
+        self._drop_cancelled()
+        if not self._waiters or self._busy:
+            return False
+        t_next = self._waiters[0][0]
+        wall_due = self._wall0_s + (t_next - self._sim0_s) / self.time_scale
+        lag = loop.time() - wall_due
+        if lag > self.MAX_LAG_S:
+            # re-anchor: slow down, don't burst
+            self._wall0_s, self._sim0_s = loop.time(), self._now_s
             wall_due = self._wall0_s + (t_next - self._sim0_s) / self.time_scale
-            lag = loop.time() - wall_due
-            if lag > self.MAX_LAG_S:
-                # re-anchor: slow down, don't burst
-                self._wall0_s, self._sim0_s = loop.time(), self._now_s
-                wall_due = self._wall0_s + (t_next - self._sim0_s) / self.time_scale
-            if wall_due > loop.time():
-                self._timer = loop.call_at(wall_due, self._on_timer, loop)
-                self._wake_before_s = t_next
-                return True
-            self._advance_to(t_next)
+        if wall_due > loop.time():
+            self._timer = loop.call_at(wall_due, self._on_timer, loop)
+            self._wake_before_s = t_next
+            return True
+        self._advance_to(t_next)
+        # the woken tasks' steps are already queued; this callback comes after them
+        self._timer = loop.call_soon(self._on_catch_up, loop, 0)
+        self._wake_before_s = -math.inf  # a new waiter is seen when it runs
+        return True
 
     def _on_timer(self, loop: asyncio.AbstractEventLoop) -> None:
         self._timer = None
         self._wake_before_s = math.inf
         if not self._serve_paced(loop):
             self._new_waiter.set()  # the clock's task takes over
+
+    def _on_catch_up(self, loop: asyncio.AbstractEventLoop, spins: int) -> None:
+        """Serve the next instant once nothing else is ready to run on the loop (what
+        the woken tasks set off, such as a message to another task, included)."""
+        ready = getattr(loop, "_ready", None)
+        if ready and spins < self.CATCH_UP_SPINS:
+            self._timer = loop.call_soon(self._on_catch_up, loop, spins + 1)
+            return
+        self._on_timer(loop)
 
     def _disarm(self) -> None:
         if self._timer is not None:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import time
 
 import pytest
 
+from drivers.pacing import Pacer
 from ductd.clock import SimClock, Wakeup, WallClock, sleep_until_or_set
 
 
@@ -205,3 +207,29 @@ def test_a_wakeup_on_the_wall_clock() -> None:
     start = time.monotonic()
     assert asyncio.run(main()) == (False, True)
     assert time.monotonic() - start < 2.0
+
+
+def test_a_paced_clock_behind_the_wall_lets_each_woken_task_run_before_moving_on() -> None:
+    """A stalled event loop puts the paced clock behind; catching up, it serves one
+    instant at a time, so a periodic task woken late misses none of its ticks."""
+    clock = SimClock(time_scale=8.0)
+    ticks: dict[str, list[float]] = {"imu": [], "bumper": []}
+
+    async def periodic(name: str, rate_hz: float, until_s: float) -> None:
+        pacer = Pacer(clock, rate_hz)
+        while clock.now() < until_s:
+            await pacer.wait()
+            ticks[name].append(clock.now())
+
+    async def stall() -> None:
+        for _ in range(5):
+            await clock.sleep(0.3)
+            time.sleep(0.015)  # noqa: ASYNC251 (the stall under test: 0.12 simulated s at x8)
+
+    async def main() -> None:
+        await asyncio.gather(periodic("imu", 50.0, 2.0), periodic("bumper", 33.0, 2.0), stall())
+
+    asyncio.run(_with_clock(clock, main()))  # type: ignore[arg-type]
+    for name, rate_hz in (("imu", 50.0), ("bumper", 33.0)):
+        steps = [b - a for a, b in itertools.pairwise(ticks[name])]
+        assert max(steps) == pytest.approx(1.0 / rate_hz), f"{name} missed ticks: {max(steps)}"
