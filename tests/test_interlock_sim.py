@@ -315,9 +315,9 @@ def test_a_remote_operator_is_stopped_at_the_hole_too(zenoh_endpoint: str, short
     ]
     assert _margin_m(hole, truth) > 0.05
     _, latency_s = _stop_latency_s(run.of("floor"), trace)
-    # a paced clock keeps running while the loop is busy, up to its lag limit (wall s)
-    # before it slows down: the fast-forward tests above hold the exact figure
-    assert latency_s <= FLOOR_PERIOD_S + SimClock.MAX_LAG_S * time_scale + TRACE_EPS_S
+    # a paced clock behind the wall serves each instant once the loop has done the last
+    # one's work: the same bound as in fast-forward
+    assert latency_s <= FLOOR_PERIOD_S + TRACE_EPS_S
 
 
 # --------------------------------------------------------------------------- contacts, bars
