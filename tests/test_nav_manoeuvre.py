@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -105,26 +106,42 @@ def carry_out(
     return poses
 
 
+@dataclass
+class Drive:
+    """What ``drive`` saw: the final pose and mode, the smallest true clearance met,
+    whether a manoeuvre was made, and the commands in force (the cycle before's) when
+    each manoeuvre started."""
+
+    end: tuple[float, float, float]
+    mode: str
+    worst_m: float
+    manoeuvred: bool
+    moving_at_starts: list[tuple[float, float]]
+
+
 def drive(
     follower: PathFollower,
     pose: tuple[float, float, float],
     local_at: Callable[[float, float], LocalCostmap],
     floor_known: Callable[[np.ndarray], np.ndarray],
     interior: Polygon,
-) -> tuple[tuple[float, float, float], str, float, bool]:
+) -> Drive:
     """Closed loop on unicycle kinematics at 10 Hz, the local costmap rebuilt around the
-    robot every cycle, until the follower arrives (at most 300 s): the final pose, the
-    last mode, the smallest true clearance met and whether a manoeuvre was made."""
+    robot every cycle, until the follower arrives (at most 300 s)."""
     x, y, yaw = pose
     dt = 0.1
     worst = math.inf
     manoeuvred = False
     mode = ""
+    starts: list[tuple[float, float]] = []
     for _ in range(3000):
         local = local_at(x, y)
+        before, was_manoeuvring = follower.last_command, follower.in_manoeuvre
         command = follower.compute(
             (x, y, yaw), follower.last_command, dt, local.costmap, floor_known=floor_known
         )
+        if follower.in_manoeuvre and not was_manoeuvring:
+            starts.append(before)
         manoeuvred |= command.reason.startswith("manoeuvre")
         mode = command.mode
         if mode == "arrived":
@@ -134,7 +151,7 @@ def drive(
         y += v * dt * math.sin(yaw + 0.5 * w * dt)
         yaw += w * dt
         worst = min(worst, true_clearance(interior, (x, y, yaw)))
-    return (x, y, yaw), mode, worst, manoeuvred
+    return Drive((x, y, yaw), mode, worst, manoeuvred, starts)
 
 
 def plan(
@@ -254,13 +271,16 @@ def test_the_follower_rounds_the_bend() -> None:
 
     follower = PathFollower(CONFIG)
     follower.set_path(path)
-    end, mode, worst, manoeuvred = drive(
+    run = drive(
         follower, (-0.6, 0.0, 0.0), lambda x, y: bend_local(width, (x, y)), driven, interior
     )
-    assert mode == "arrived"
-    assert math.hypot(end[0] - 0.0, end[1] - 0.6) <= CONFIG.xy_goal_tolerance_m + 0.01
-    assert manoeuvred
-    assert worst > 0.0
+    assert run.mode == "arrived"
+    assert math.hypot(run.end[0] - 0.0, run.end[1] - 0.6) <= CONFIG.xy_goal_tolerance_m + 0.01
+    assert run.manoeuvred
+    assert run.worst_m > 0.0
+    # it came at the corner at speed; each search (which may hold the loop for a while)
+    # waited until the robot was stopped
+    assert run.moving_at_starts == [(0.0, 0.0)] * len(run.moving_at_starts)
 
 
 def test_skewed_in_a_narrow_duct_the_follower_straightens_up() -> None:
@@ -273,17 +293,17 @@ def test_skewed_in_a_narrow_duct_the_follower_straightens_up() -> None:
     follower.set_path(path)
     assert true_clearance(interior, (0.0, 0.0, 0.35)) < 0.015
 
-    end, mode, worst, manoeuvred = drive(
+    run = drive(
         follower,
         (0.0, 0.0, 0.35),
         local_at,
         lambda p: np.asarray(p[:, 0] <= 0.0, dtype=bool),
         interior,
     )
-    assert mode == "arrived"
-    assert math.hypot(end[0] - 0.8, end[1]) <= CONFIG.xy_goal_tolerance_m + 0.01
-    assert manoeuvred
-    assert worst > 0.0
+    assert run.mode == "arrived"
+    assert math.hypot(run.end[0] - 0.8, run.end[1]) <= CONFIG.xy_goal_tolerance_m + 0.01
+    assert run.manoeuvred
+    assert run.worst_m > 0.0
 
 
 def test_a_goal_too_near_the_wall_to_reach_head_on_is_reached_by_a_manoeuvre() -> None:
@@ -300,14 +320,14 @@ def test_a_goal_too_near_the_wall_to_reach_head_on_is_reached_by_a_manoeuvre() -
     tolerance_m = 0.03
     follower = PathFollower(CONFIG.model_copy(update={"xy_goal_tolerance_m": tolerance_m}))
     follower.set_path(path)
-    end, mode, worst, manoeuvred = drive(
+    run = drive(
         follower,
         start,
         local_at,
         lambda p: np.asarray(np.abs(p[:, 0]) <= 0.3, dtype=bool),
         interior,
     )
-    assert mode == "arrived"
-    assert math.hypot(end[0] - goal[0], end[1] - goal[1]) <= tolerance_m + 0.005
-    assert manoeuvred
-    assert worst > 0.0
+    assert run.mode == "arrived"
+    assert math.hypot(run.end[0] - goal[0], run.end[1] - goal[1]) <= tolerance_m + 0.005
+    assert run.manoeuvred
+    assert run.worst_m > 0.0

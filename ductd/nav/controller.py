@@ -63,7 +63,7 @@ import numpy.typing as npt
 from .config import NavConfig
 from .costmap import Costmap, place_at_poses
 from .escape import ESCAPE_STEP_M, MAX_LEG_M, Escape, find_escape
-from .manoeuvre import find_manoeuvre, footprint_min
+from .manoeuvre import footprint_min, manoeuvre_field, search_manoeuvre
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -265,6 +265,10 @@ class PathFollower:
         self.index = 0
         self.mode = "idle"
         self._last = (0.0, 0.0)
+        #: Whether the command of the cycle before this one was zero: manoeuvre searches
+        #: (tens, at worst hundreds of milliseconds) start only then, so that no motion
+        #: is left running while the loop is busy with one.
+        self._at_rest = True
         self.escape: Escape | None = None
         self._escape_leg_from: tuple[float, float] | None = None
         self._escape_s = 0.0
@@ -392,6 +396,7 @@ class PathFollower:
         self._map_clearance = map_clearance
         self._known = (floor_known, space_known)
         self._clock_s += max(dt_s, 0.0)
+        self._at_rest = self._last == (0.0, 0.0)
         if self.escape is not None and local is not None and len(self.path):
             command = self._run_escape(pose, dt_s, local)
             if command is not None:
@@ -412,6 +417,8 @@ class PathFollower:
         )
         manoeuvre = False
         if escape is None:
+            if not self._at_rest:
+                return command  # braking: a search (which may take a while) starts at rest
             steps = self._find_manoeuvre(pose, local, floor_known, space_known)
             if not steps:
                 return command
@@ -474,6 +481,9 @@ class PathFollower:
                 yaws = pose[2] + np.linspace(0.0, reach, n)
                 poses = np.column_stack([np.full(n, pose[0]), np.full(n, pose[1]), yaws])
                 if not self._unwinding and not safe(poses[1:]):
+                    if not self._at_rest:  # stop turning first: the new search starts at rest
+                        stop = self._out(0.0, 0.0, "rotate", dt_s)
+                        return Command(stop.v_m_s, stop.w_rad_s, stop.mode, f"{reason}: blocked")
                     return self._research(pose, dt_s, local) or self._unwind(pose, dt_s, local)
                 turn = self._turn(error, "rotate", dt_s)
                 return Command(turn.v_m_s, turn.w_rad_s, turn.mode, reason)
@@ -590,9 +600,18 @@ class PathFollower:
             return None
         cfg = self.config
         xy, yaw = target
+        field = manoeuvre_field(
+            self._obstacle_clearance(local),
+            pose,
+            xy,
+            bounds_xy=local.exact_bounds_xy,
+            space_known=space_known,
+        )
         for margin_m in MANOEUVRE_MARGINS_M:
-            steps = find_manoeuvre(
-                self._obstacle_clearance(local),
+            if field is None:
+                break
+            steps = search_manoeuvre(
+                field,
                 pose,
                 xy,
                 yaw,
@@ -600,9 +619,7 @@ class PathFollower:
                 margin_m=margin_m,
                 rear_m=cfg.footprint_rear_m,
                 half_width_m=cfg.footprint_half_width_m,
-                bounds_xy=local.exact_bounds_xy,
                 floor_known=floor_known,
-                space_known=space_known,
                 max_turn_rad=MANOEUVRE_MAX_TURN_RAD,
             )
             if steps:

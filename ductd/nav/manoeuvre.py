@@ -149,6 +149,41 @@ def footprint_min(
     return np.asarray(d, dtype=np.float64).reshape(len(poses), len(perimeter)).min(axis=1)
 
 
+def manoeuvre_field(
+    clearance_xy: Callable[[FloatArray], FloatArray],
+    pose: tuple[float, float, float],
+    target_xy: tuple[float, float],
+    *,
+    bounds_xy: tuple[float, float, float, float] | None = None,
+    space_known: Callable[[FloatArray], BoolArray] | None = None,
+) -> ClearanceField | None:
+    """The clearance a search from ``pose`` to ``target_xy`` reads: ``clearance_xy``
+    sampled over the box around both (``FIELD_MARGIN_M``) within ``bounds_xy``, and 0
+    where ``space_known`` is False; None when that box is empty. One field serves the
+    searches at several margins."""
+    x0, y0 = float(pose[0]), float(pose[1])
+    tx, ty = float(target_xy[0]), float(target_xy[1])
+    box = (
+        min(x0, tx) - FIELD_MARGIN_M,
+        min(y0, ty) - FIELD_MARGIN_M,
+        max(x0, tx) + FIELD_MARGIN_M,
+        max(y0, ty) + FIELD_MARGIN_M,
+    )
+    if bounds_xy is not None:
+        box = (
+            max(box[0], bounds_xy[0]),
+            max(box[1], bounds_xy[1]),
+            min(box[2], bounds_xy[2]),
+            min(box[3], bounds_xy[3]),
+        )
+    if box[2] - box[0] < 2 * FIELD_CELL_M or box[3] - box[1] < 2 * FIELD_CELL_M:
+        return None
+    field = ClearanceField(clearance_xy, box)
+    if space_known is not None:
+        field.forget_unknown(space_known)
+    return field
+
+
 def find_manoeuvre(
     clearance_xy: Callable[[FloatArray], FloatArray],
     pose: tuple[float, float, float],
@@ -174,26 +209,45 @@ def find_manoeuvre(
     footprint stays there (the local costmap holds only the walls seen, so space never
     seen, behind the start, would look clear). No heading along the way differs from the
     start's by more than ``max_turn_rad``."""
+    field = manoeuvre_field(
+        clearance_xy, pose, target_xy, bounds_xy=bounds_xy, space_known=space_known
+    )
+    if field is None:
+        return None
+    return search_manoeuvre(
+        field,
+        pose,
+        target_xy,
+        target_yaw,
+        perimeter,
+        margin_m=margin_m,
+        rear_m=rear_m,
+        half_width_m=half_width_m,
+        floor_known=floor_known,
+        goal_heading_tol_rad=goal_heading_tol_rad,
+        max_turn_rad=max_turn_rad,
+        max_expansions=max_expansions,
+    )
+
+
+def search_manoeuvre(
+    field: ClearanceField,
+    pose: tuple[float, float, float],
+    target_xy: tuple[float, float],
+    target_yaw: float | None,
+    perimeter: FloatArray,
+    *,
+    margin_m: float,
+    rear_m: float,
+    half_width_m: float,
+    floor_known: Callable[[FloatArray], BoolArray] | None = None,
+    goal_heading_tol_rad: float = 0.15,
+    max_turn_rad: float = math.inf,
+    max_expansions: int = 6000,
+) -> list[Escape] | None:
+    """``find_manoeuvre``'s search, on a field made by ``manoeuvre_field``."""
     x0, y0, yaw0 = (float(v) for v in pose)
     tx, ty = float(target_xy[0]), float(target_xy[1])
-    box = (
-        min(x0, tx) - FIELD_MARGIN_M,
-        min(y0, ty) - FIELD_MARGIN_M,
-        max(x0, tx) + FIELD_MARGIN_M,
-        max(y0, ty) + FIELD_MARGIN_M,
-    )
-    if bounds_xy is not None:
-        box = (
-            max(box[0], bounds_xy[0]),
-            max(box[1], bounds_xy[1]),
-            min(box[2], bounds_xy[2]),
-            min(box[3], bounds_xy[3]),
-        )
-    if box[2] - box[0] < 2 * FIELD_CELL_M or box[3] - box[1] < 2 * FIELD_CELL_M:
-        return None
-    field = ClearanceField(clearance_xy, box)
-    if space_known is not None:
-        field.forget_unknown(space_known)
 
     def footprint_clearance(poses: FloatArray) -> FloatArray:
         return footprint_min(field.at, poses, perimeter)
