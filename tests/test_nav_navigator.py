@@ -12,8 +12,8 @@ from ductd.config import RobotConfig
 from ductd.nav.config import NavConfig
 from ductd.nav.controller import rollout
 from ductd.nav.costmap import COST_INSCRIBED, MapPatch, nearest_traversable, squeezed
-from ductd.nav.navigator import SQUEEZED, Navigator
-from ductd.nav.planner import GOAL_TOO_CLOSE, NOT_CONNECTED, GridPlanner
+from ductd.nav.navigator import GOAL_HELD, SQUEEZED, Navigator
+from ductd.nav.planner import GOAL_TOO_CLOSE, NOT_CONNECTED, GridPlanner, goal_problem
 from ductd.slam.grid import OccupancyGrid
 
 from .test_nav_costmap import IX0, IY0, RES, corridor, wall_points
@@ -32,13 +32,15 @@ def scan_of(width_m: float) -> np.ndarray:
     return wall_points(width_m / 2, -0.5, 2.5)
 
 
-def run(nav: Navigator, pose, seconds: float, width_m: float = 0.6):  # type: ignore[no-untyped-def]
-    """Step the navigator on a kinematic robot; a scan of the corridor every other step."""
+def run(nav: Navigator, pose, seconds: float, width_m: float = 0.6, scan=None):  # type: ignore[no-untyped-def]
+    """Step the navigator on a kinematic robot; a scan of the corridor (or ``scan``, the
+    same points every time) every other step."""
     outputs = []
     v = w = 0.0
     t = 0.0
+    points_seen = scan_of(width_m) if scan is None else scan
     for k in range(round(seconds / DT)):
-        points = scan_of(width_m) if k % 2 == 0 else None
+        points = points_seen if k % 2 == 0 else None
         out = nav.step(t, pose, (v, w), points)
         outputs.append(out)
         v, w = out.v_m_s, out.w_rad_s
@@ -325,15 +327,16 @@ def test_walls_the_local_costmap_forgot_are_taken_from_the_map() -> None:
     assert np.isinf(nav._forgotten_wall_clearance(np.array([[0.5, 0.0]]))).all()
 
 
-def test_a_goal_the_map_moves_to_a_wall_fails_with_the_reason() -> None:
-    """A loop closure moves the map under an accepted goal: the goal ends up within the
-    inscribed radius of a wall, and the navigator fails it with ``GOAL_TOO_CLOSE``; the
-    nearest traversable cell is accepted and reached."""
+def test_a_goal_the_map_and_the_laser_put_too_close_to_a_wall_fails_with_the_reason() -> None:
+    """A loop closure moves the map under an accepted goal, and the laser agrees: the goal
+    ends up within the inscribed radius of a wall, and the navigator fails it with
+    ``GOAL_TOO_CLOSE``; the nearest traversable cell is accepted and reached."""
     nav = navigator_in_corridor(0.6)
     assert nav.set_goal(1.5, 0.2).accepted
     shifted = MapPatch(IX0, IY0 - 1, RES, corridor(0.6))  # the walls 5 cm lower
     nav.update_map(shifted, 0.0)
-    pose, outputs = run(nav, (0.0, 0.0, 0.0), 30.0)
+    scan = wall_points(0.3, -0.5, 2.5) - (0.0, 0.05)  # the laser sees them there too
+    pose, outputs = run(nav, (0.0, -0.05, 0.0), 30.0, scan=scan)
     assert outputs[-1].status == "failed"
     assert GOAL_TOO_CLOSE in outputs[-1].reason
     costmap = nav.global_map.costmap()
@@ -341,8 +344,54 @@ def test_a_goal_the_map_moves_to_a_wall_fails_with_the_reason() -> None:
     near = nearest_traversable(costmap, (1.5, 0.2), 0.3)
     assert near is not None and math.hypot(near[0] - 1.5, near[1] - 0.2) <= 0.1
     assert nav.set_goal(float(near[0]), float(near[1])).accepted
-    pose, outputs = run(nav, pose, 60.0)
+    pose, outputs = run(nav, pose, 60.0, scan=scan)
     assert outputs[-1].status == "succeeded"
+
+
+def test_a_goal_a_map_refresh_puts_too_close_to_a_wall_is_held_where_the_laser_clears_it() -> None:
+    """The map's walls move 5 cm under an accepted goal, the laser still sees them where
+    they were: 0.10 m from the goal, clear of the 0.08 m inscribed radius. The goal is
+    held (planned to the nearest free cell, the last stretch judged by the laser) and
+    reached, the body clear of the walls the laser sees."""
+    nav = navigator_in_corridor(0.6)
+    goal = (1.5, 0.2)
+    assert nav.set_goal(*goal).accepted
+    nav.update_map(MapPatch(IX0, IY0 - 1, RES, corridor(0.6)), 0.0)
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 60.0)
+    assert any(out.reason == GOAL_HELD for out in outputs)
+    assert outputs[-1].status == "succeeded", outputs[-1].reason
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CONFIG.xy_goal_tolerance_m
+    assert pose[1] + CONFIG.footprint_half_width_m < 0.3  # inside the wall the laser sees
+
+
+def test_a_goal_beside_a_hole_marked_later_is_held_where_the_exact_disc_clears_it() -> None:
+    """A hole marked after the goal was accepted: its disc's cells put the goal too close,
+    the disc itself lies 0.10 m from it. The goal is held and reached, and the body
+    keeps out of the disc."""
+    nav = navigator_in_corridor(0.6)
+    goal = (1.5, 0.0)
+    assert nav.set_goal(*goal).accepted
+    nav.step(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), scan_of(0.6))
+    hole = nav.mark_hazard(0.0, "hole", (1.5, 0.15), 0.05)
+    costmap = nav.global_map.costmap()
+    assert costmap is not None and GOAL_TOO_CLOSE in goal_problem(costmap, goal, False)
+    pose, outputs = run(nav, (0.0, 0.0, 0.0), 60.0)
+    assert any(out.reason == GOAL_HELD for out in outputs)
+    assert outputs[-1].status == "succeeded", outputs[-1].reason
+    assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CONFIG.xy_goal_tolerance_m
+    assert abs(math.remainder(pose[2], math.pi)) < 0.2  # along the duct: the side faces it
+    assert hole.y - hole.radius_m - (pose[1] + CONFIG.footprint_half_width_m) > 0.0
+
+
+def test_a_goal_the_map_puts_too_close_to_a_wall_the_laser_never_saw_fails() -> None:
+    """No laser points near the goal: no evidence against the map, which is believed."""
+    nav = navigator_in_corridor(0.6)
+    assert nav.set_goal(1.5, 0.2).accepted
+    nav.update_map(MapPatch(IX0, IY0 - 1, RES, corridor(0.6)), 0.0)
+    scan = wall_points(0.3, -0.5, 0.6)  # walls seen only near the start
+    _, outputs = run(nav, (0.0, 0.0, 0.0), 30.0, scan=scan)
+    assert outputs[-1].status == "failed"
+    assert GOAL_TOO_CLOSE in outputs[-1].reason
 
 
 def two_rooms_and_a_diagonal() -> MapPatch:

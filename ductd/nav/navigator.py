@@ -25,7 +25,10 @@ Inputs, any time:
 - ``set_goal(x, y, yaw=None)``: accepted, or refused with the reason and nothing changed
   (non-finite numbers, no map, outside the map, in unknown space farther than
   ``unknown_goal_snap_m`` from a free cell, inside a wall or hazard or too close to one).
-  A goal at the edge of the known map is moved to the nearest free cell.
+  A goal at the edge of the known map is moved to the nearest free cell. An accepted
+  goal that a later map refresh puts too close to a wall or hazard is held where the
+  local costmap's exact clearance says the body fits (``GOAL_HELD``): the plan ends at
+  the free cell nearest it, and that clearance judges the last few centimetres.
 - ``cancel()``; ``start_dead_end_recovery(now_s)`` (retract, back up, turn around).
 
 Where a turn the path needs does not fit (narrow ducts), the navigator looks for a
@@ -48,7 +51,7 @@ and to sweep otherwise (forward driving waits ``arm_sweep_s`` after a retraction
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -78,6 +81,7 @@ from .costmap import (
     squeezed,
 )
 from .planner import (
+    GOAL_TOO_CLOSE,
     NOT_CONNECTED,
     GridPlanner,
     PlanResult,
@@ -96,6 +100,16 @@ SQUEEZED = (
     "the map holds no path: planned through cells less than half a cell too close to a "
     "wall, where the laser decides"
 )
+
+#: ``reason`` while the goal is held after a map refresh put it too close to a wall.
+GOAL_HELD = (
+    "the map now puts the goal too close to a wall or hazard: planned to the nearest free "
+    "cell, and the local costmap's exact clearance judges the rest of the way"
+)
+#: A goal accepted earlier and since put too close to a wall or hazard by a map refresh is
+#: kept when a traversable cell lies within this many cells of it: a wall cell can stand up
+#: to a cell in front of the true wall (the neighbours and diagonal neighbours of the goal's).
+GOAL_HOLD_CELLS = 1.5
 
 STATUSES = ("idle", "planning", "following", "recovering", "succeeded", "failed")
 ARM_SWEEP = "sweep"
@@ -172,6 +186,7 @@ class Navigator:
         self.planner = GridPlanner(cfg)
         self._squeeze_planner = GridPlanner(cfg)  # its own graph cache (``squeezed`` maps)
         self._squeeze = False  # the current goal's (``set_goal``)
+        self._goal_held = False  # the path's last point is the goal beyond the plan's end
         self.follower = PathFollower(cfg)
         self.driven = DrivenFloor(cfg.resolution_m)
         self.footprint_floor = DrivenFloor(cfg.resolution_m)  # the body's cells only
@@ -707,7 +722,7 @@ class Navigator:
                 first = max(self.follower.index, 0)
                 blocked = path_blocked(
                     gmap,
-                    self.path,
+                    self.path[:-1] if self._goal_held else self.path,  # the goal: known lethal
                     first,
                     cfg.local_size_m / 2.0,
                     cfg.plan_through_unknown,
@@ -740,6 +755,12 @@ class Navigator:
             result = self.planner.plan(gmap, pose[:2], goal)
             self.plan_costmap = gmap
         searched = self.plan_costmap
+        self._goal_held = False
+        if not result.ok and GOAL_TOO_CLOSE in result.reason and searched is not None:
+            held = self._plan_near_goal(searched, pose, goal)
+            if held is not None:
+                result, self._goal_held = held, True
+                self.reason = GOAL_HELD
         if not result.ok and self._squeeze and NOT_CONNECTED in result.reason and searched:
             tight = squeezed(searched, cfg)
             if tight is not searched:
@@ -758,6 +779,43 @@ class Navigator:
         if self.local.costmap is not None:
             self._centre_ahead()
         return True
+
+    def _plan_near_goal(
+        self, costmap: Costmap, pose: Pose, goal: tuple[float, ...]
+    ) -> PlanResult | None:
+        """A plan to the traversable cell nearest the goal (within ``GOAL_HOLD_CELLS``),
+        the goal itself appended: ``set_goal`` accepted the goal, a map refresh has since
+        put it too close to a wall or hazard, and the local costmap says otherwise (its
+        exact clearance at the goal, to the laser's points and the hazard discs, is more
+        than the inscribed radius). The follower judges the last stretch by that same
+        clearance, and arrival by the goal. None without that evidence, or without such a
+        cell or a plan to it."""
+        xy = np.array(goal[:2], dtype=np.float64)
+        hold_m = GOAL_HOLD_CELLS * costmap.resolution_m
+        if not self._exactly_clear(xy, hold_m):
+            return None
+        near = nearest_traversable(costmap, xy, hold_m)
+        if near is None:
+            return None
+        result = self.planner.plan(costmap, pose[:2], near)
+        if not result.ok:
+            return None
+        return replace(result, path_xy=np.vstack([result.path_xy, xy]))
+
+    def _exactly_clear(self, xy: FloatArray, hold_m: float) -> bool:
+        """Whether the local costmap's exact clearance at ``xy`` exceeds the inscribed
+        radius by at most ``hold_m``: what is nearest (a wall the laser saw, a hazard
+        disc) lies a little farther than the map's cells put it. Nothing seen that near
+        is no evidence: the map is believed."""
+        local = self.local.costmap
+        if local is None or local.exact_bounds_xy is None:
+            return False
+        x0, y0, x1, y1 = local.exact_bounds_xy
+        if not (x0 <= xy[0] < x1 and y0 <= xy[1] < y1):
+            return False
+        clearance = float(local.clearance_exact(xy[None])[0])
+        inscribed = self.config.inscribed_radius_m
+        return inscribed < clearance <= inscribed + hold_m
 
     def _centre_ahead(self) -> None:
         local = self.local.costmap
