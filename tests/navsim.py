@@ -372,7 +372,7 @@ class ClosedLoop:
         start_xy = self.pose()[:2]
         start_s = sim.time_s
         counters_before = dict(sim.counters)
-        accepted = self.navigator.set_goal(goal_map[0], goal_map[1])
+        accepted = self.navigator.set_goal(goal_map[0], goal_map[1], hold=True)  # a goto
         outcome = GoalOutcome(goal_map, reachable, "refused", accepted.reason, 0.0, 0.0, 0.0, 0, 0)
         outcome.start_map = (float(start_xy[0]), float(start_xy[1]))
         if not accepted.accepted:

@@ -332,7 +332,7 @@ def test_a_goal_the_map_and_the_laser_put_too_close_to_a_wall_fails_with_the_rea
     ends up within the inscribed radius of a wall, and the navigator fails it with
     ``GOAL_TOO_CLOSE``; the nearest traversable cell is accepted and reached."""
     nav = navigator_in_corridor(0.6)
-    assert nav.set_goal(1.5, 0.2).accepted
+    assert nav.set_goal(1.5, 0.2, hold=True).accepted
     shifted = MapPatch(IX0, IY0 - 1, RES, corridor(0.6))  # the walls 5 cm lower
     nav.update_map(shifted, 0.0)
     scan = wall_points(0.3, -0.5, 2.5) - (0.0, 0.05)  # the laser sees them there too
@@ -348,16 +348,23 @@ def test_a_goal_the_map_and_the_laser_put_too_close_to_a_wall_fails_with_the_rea
     assert outputs[-1].status == "succeeded"
 
 
-def test_a_goal_a_map_refresh_puts_too_close_to_a_wall_is_held_where_the_laser_clears_it() -> None:
+@pytest.mark.parametrize("hold", [True, False], ids=["held", "not-held"])
+def test_a_goal_a_map_refresh_puts_too_close_to_a_wall_is_held_where_the_laser_clears_it(
+    hold: bool,
+) -> None:
     """The map's walls move 5 cm under an accepted goal, the laser still sees them where
-    they were: 0.10 m from the goal, clear of the 0.08 m inscribed radius. The goal is
-    held (planned to the nearest free cell, the last stretch judged by the laser) and
-    reached, the body clear of the walls the laser sees."""
+    they were: 0.10 m from the goal, clear of the 0.08 m inscribed radius. A goal to hold
+    (a goto, the way home) is held (planned to the nearest free cell, the last stretch
+    judged by the laser) and reached, the body clear of the walls the laser sees; an
+    explorer's goal fails with the reason."""
     nav = navigator_in_corridor(0.6)
     goal = (1.5, 0.2)
-    assert nav.set_goal(*goal).accepted
+    assert nav.set_goal(*goal, hold=hold).accepted
     nav.update_map(MapPatch(IX0, IY0 - 1, RES, corridor(0.6)), 0.0)
     pose, outputs = run(nav, (0.0, 0.0, 0.0), 60.0)
+    if not hold:
+        assert outputs[-1].status == "failed" and GOAL_TOO_CLOSE in outputs[-1].reason
+        return
     assert any(out.reason == GOAL_HELD for out in outputs)
     assert outputs[-1].status == "succeeded", outputs[-1].reason
     assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= CONFIG.xy_goal_tolerance_m
@@ -370,7 +377,7 @@ def test_a_goal_beside_a_hole_marked_later_is_held_where_the_exact_disc_clears_i
     keeps out of the disc."""
     nav = navigator_in_corridor(0.6)
     goal = (1.5, 0.0)
-    assert nav.set_goal(*goal).accepted
+    assert nav.set_goal(*goal, hold=True).accepted
     nav.step(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), scan_of(0.6))
     hole = nav.mark_hazard(0.0, "hole", (1.5, 0.15), 0.05)
     costmap = nav.global_map.costmap()
@@ -386,7 +393,7 @@ def test_a_goal_beside_a_hole_marked_later_is_held_where_the_exact_disc_clears_i
 def test_a_goal_the_map_puts_too_close_to_a_wall_the_laser_never_saw_fails() -> None:
     """No laser points near the goal: no evidence against the map, which is believed."""
     nav = navigator_in_corridor(0.6)
-    assert nav.set_goal(1.5, 0.2).accepted
+    assert nav.set_goal(1.5, 0.2, hold=True).accepted
     nav.update_map(MapPatch(IX0, IY0 - 1, RES, corridor(0.6)), 0.0)
     scan = wall_points(0.3, -0.5, 0.6)  # walls seen only near the start
     _, outputs = run(nav, (0.0, 0.0, 0.0), 30.0, scan=scan)

@@ -25,10 +25,11 @@ Inputs, any time:
 - ``set_goal(x, y, yaw=None)``: accepted, or refused with the reason and nothing changed
   (non-finite numbers, no map, outside the map, in unknown space farther than
   ``unknown_goal_snap_m`` from a free cell, inside a wall or hazard or too close to one).
-  A goal at the edge of the known map is moved to the nearest free cell. An accepted
-  goal that a later map refresh puts too close to a wall or hazard is held where the
-  local costmap's exact clearance says the body fits (``GOAL_HELD``): the plan ends at
-  the free cell nearest it, and that clearance judges the last few centimetres.
+  A goal at the edge of the known map is moved to the nearest free cell. With
+  ``hold=True``, an accepted goal that a later map refresh puts too close to a wall or
+  hazard is held where the local costmap's exact clearance says the body fits
+  (``GOAL_HELD``): the plan ends at the free cell nearest it, and that clearance judges
+  the last few centimetres.
 - ``cancel()``; ``start_dead_end_recovery(now_s)`` (retract, back up, turn around).
 
 Where a turn the path needs does not fit (narrow ducts), the navigator looks for a
@@ -186,6 +187,7 @@ class Navigator:
         self.planner = GridPlanner(cfg)
         self._squeeze_planner = GridPlanner(cfg)  # its own graph cache (``squeezed`` maps)
         self._squeeze = False  # the current goal's (``set_goal``)
+        self._hold = False  # the current goal's (``set_goal``)
         self._goal_held = False  # the path's last point is the goal beyond the plan's end
         self.follower = PathFollower(cfg)
         self.driven = DrivenFloor(cfg.resolution_m)
@@ -428,13 +430,18 @@ class Navigator:
         *,
         heading_required: bool = True,
         squeeze: bool = False,
+        hold: bool = False,
     ) -> GoalReply:
         """Accept a goal (map frame) or refuse it with the reason, changing nothing.
         ``heading_required`` False makes ``yaw`` a wish: the robot turns to it on arrival
         where the turn fits, and otherwise arrives facing as it is (the explorer asking
         to look somewhere, in a duct too narrow to turn in). ``squeeze``: where the map
         holds no path, plan through the cells it cannot rule out (``costmap.squeezed``)
-        before failing; for the way home, where failing ends the mission away from it."""
+        before failing; for the way home, where failing ends the mission away from it.
+        ``hold``: when a later map refresh puts the goal too close to a wall or hazard,
+        keep it where the local costmap's exact clearance says the body fits there
+        (``GOAL_HELD``), rather than fail; for goals that must be reached (an operator's
+        goto, the way home), not for an explorer's, which does better with its next."""
         for name, value in (("x", x), ("y", y)):
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 return GoalReply(False, f"goal {name} must be a finite number, got {value!r}")
@@ -461,6 +468,7 @@ class Navigator:
         self.follower.clear()
         self.follower.heading_required = heading_required
         self._squeeze = squeeze
+        self._hold = hold
         self.recovery.reset()
         self._dead_end = None
         self._next_replan_s = -math.inf
@@ -756,7 +764,7 @@ class Navigator:
             self.plan_costmap = gmap
         searched = self.plan_costmap
         self._goal_held = False
-        if not result.ok and GOAL_TOO_CLOSE in result.reason and searched is not None:
+        if not result.ok and self._hold and GOAL_TOO_CLOSE in result.reason and searched:
             held = self._plan_near_goal(searched, pose, goal)
             if held is not None:
                 result, self._goal_held = held, True

@@ -442,9 +442,9 @@ class MissionTask:
             # fit (a duct narrower than the swept circle), the robot arrives as it faces
             decision = self._decision
             yaw = getattr(decision, "yaw_rad", None) if decision is not None else None
-            self._goal_to(now_s, action.x_m, action.y_m, yaw)
+            self._goal_to(now_s, action.x_m, action.y_m, yaw, hold=self.behaviour.goto_active)
         elif isinstance(action, fsm.NavigateHome):
-            self._goal_to(now_s, 0.0, 0.0, squeeze=True)
+            self._goal_to(now_s, 0.0, 0.0, squeeze=True, hold=True)
         elif isinstance(action, (fsm.TurnAround, fsm.RotateRecovery)):
             self._manoeuvre = True
             nav.start_dead_end_recovery(now_s)
@@ -468,18 +468,26 @@ class MissionTask:
                 self.record.hazards.append(Hazard("stuck", x, y, now_s))
 
     def _goal_to(
-        self, now_s: float, x: float, y: float, yaw: float | None = None, *, squeeze: bool = False
+        self,
+        now_s: float,
+        x: float,
+        y: float,
+        yaw: float | None = None,
+        *,
+        squeeze: bool = False,
+        hold: bool = False,
     ) -> None:
         """Navigate to a goal; ``squeeze`` (the way home): through the cells the map
-        cannot rule out when it holds no other path (``Navigator.set_goal``)."""
+        cannot rule out when it holds no other path; ``hold`` (the way home, an operator's
+        goto): kept where the laser says the body fits when a map refresh puts it too
+        close to a wall (``Navigator.set_goal``)."""
         self._refresh_map_towards(x, y)
-        reply = self.navigator.set_goal(x, y, yaw, heading_required=False, squeeze=squeeze)
+        options = {"heading_required": False, "squeeze": squeeze, "hold": hold}
+        reply = self.navigator.set_goal(x, y, yaw, **options)
         if not reply.accepted and (near := self._nearest_safe(x, y)) is not None:
             # an explorer's goal at a wall (the mean of an opening beside a corner, the
             # start pose after drift): the nearest cell the robot's centre may be on
-            reply = self.navigator.set_goal(
-                near[0], near[1], yaw, heading_required=False, squeeze=squeeze
-            )
+            reply = self.navigator.set_goal(near[0], near[1], yaw, **options)
         self._goal = (x, y)
         self.record.goals += 1
         if not reply.accepted:
