@@ -102,7 +102,7 @@ SQUEEZED = (
     "wall, where the laser decides"
 )
 
-#: ``reason`` while the goal is held after a map refresh put it too close to a wall.
+#: ``reason`` while a goal is held after a map refresh put it too close to a wall or hazard.
 GOAL_HELD = (
     "the map now puts the goal too close to a wall or hazard: planned to the nearest free "
     "cell, and the local costmap's exact clearance judges the rest of the way"
