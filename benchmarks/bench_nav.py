@@ -175,7 +175,7 @@ def bench_closed_loop(quick: bool) -> None:
     jobs = [(load_world(p), 5 if not quick else 2, 2 if not quick else 1) for p in bundled_worlds()]
     jobs += [
         (w, 18 if not quick else 2, 4 if not quick else 1)
-        for w in generated_worlds(7 if not quick else 1)
+        for w in generated_worlds(9 if not quick else 1)
     ]
     original_compute = PathFollower.compute
 
