@@ -5,8 +5,10 @@
 1. Out and back along the 40 m featureless duct (``configs/worlds/straight40.toml``,
    default 40 m each way) with the default (realistic) slip and noise: the end error of
    the fused ``map`` pose and of the ``odom`` pose (wheels + gyro, no scan matches) as a
-   fraction of the distance travelled (target 1 %), the largest error across the duct
-   and in heading on the way, and the loop closures.
+   fraction of the distance travelled (target 1 %), the largest error along the duct,
+   across it and in heading on the way, and the loop closures. (The wheels' bias
+   cancels out and back, so the end error alone flatters the along-duct count: the
+   largest error along it, at the far end, is the one to watch.)
 2. Around the loop of ``configs/worlds/loop.toml`` (``tests/drives.py`` ``LOOP_ROUTE``):
    the corrections applied, the end error, and the final map against the world's walls:
    stretches of wall mapped twice (``tests/test_slam_sim.py`` ``doubled_walls``), the
@@ -85,6 +87,8 @@ def straight(distance_m: float, paced: float | None) -> None:
     stamps = np.array([p.stamp_s for p in truth])
     index = np.minimum(np.searchsorted(stamps, [f.stamp_s for f in fused]), stamps.size - 1)
     across = max(abs(f.y_m - truth[i].y_m) for f, i in zip(fused, index, strict=True))
+    # along the duct the wheels' bias cancels out and back: the end error alone hides it
+    along = max(abs(f.x_m - truth[i].x_m) for f, i in zip(fused, index, strict=True))
     turn = max(
         abs((f.yaw_rad - truth[i].yaw_rad + math.pi) % (2 * math.pi) - math.pi)
         for f, i in zip(fused, index, strict=True)
@@ -95,7 +99,10 @@ def straight(distance_m: float, paced: float | None) -> None:
     print(f"  travelled {travelled:.2f} m; true end ({truth[-1].x_m:.3f}, {truth[-1].y_m:.3f})")
     print(f"  fused end error {fused_err:.3f} m = {100 * fused_err / travelled:.2f}% of travel")
     print(f"  odom  end error {odom_err:.3f} m = {100 * odom_err / travelled:.2f}% of travel")
-    print(f"  fused on the way: across the duct at most {across:.3f} m, heading {turn:.3f} rad")
+    print(
+        f"  fused on the way: along the duct at most {along:.3f} m, across at most "
+        f"{across:.3f} m, heading {turn:.3f} rad"
+    )
     print(
         f"  scans {counters.get('slam_scans', 0)}, matched {counters.get('slam_matched', 0)}, "
         f"corrections from loop closures {counters.get('slam_loops', 0)}"
