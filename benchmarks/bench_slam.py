@@ -10,6 +10,12 @@
 2. Memory of a map of a 300 m duct network (``worldgen``, 300 m of centreline): URG-like
    scans every 0.1 m along every duct, inserted at the true poses; the figure is the
    bytes of the grid's tiles, and what a dense bounding-box array would take.
+3. Standing still: the robot at rest for 6 s at the start of ``straight.toml`` (a 0.30 m
+   duct, whose walls lie on cell boundaries), scans of the simulated URG-04LX with 1 cm
+   range noise, zero odometry, five seeds: how far the SLAM pose wanders across the
+   duct, at 5 cm and at 2.5 cm. The distance field is read between cell centres, so it
+   is flat over the two cells either side of such a wall: within that band nothing
+   holds the pose, and each scan mapped at the wandered pose moves the walls with it.
 """
 
 from __future__ import annotations
@@ -22,15 +28,21 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.laser.sim import noisy_ranges
+from drivers.sim.config import SimConfig
 from drivers.sim.geometry import WorldGeometry
+from drivers.sim.physics import SimWorld
 from drivers.sim.raycast import cast_rays, segments_near
+from drivers.sim.world import load_world
 from drivers.sim.worldgen import generate_world
-from ductd.slam.grid import OccupancyGrid
+from drivers.spec import RobotSpec
+from ductd.slam.grid import GridConfig, OccupancyGrid
 from ductd.slam.logs import read_log
 from ductd.slam.pipeline import OdometryPrior, Slam, SlamConfig
 from ductd.slam.replay import default_config
 
 DATASETS = Path(__file__).resolve().parent.parent.parent / "shared" / "datasets"
+WORLDS = Path(__file__).resolve().parent.parent / "configs" / "worlds"
 URG_ANGLES = np.linspace(-2.0944, 2.0944, 682)
 
 
@@ -95,6 +107,42 @@ def duct_network_memory(length_m: float, resolution_m: float, seed: int = 7) -> 
     )
 
 
+def standing_drift_m(resolution_m: float, seed: int, seconds: float = 6.0) -> float:
+    """The SLAM pose's distance across the duct (m, signed) after ``seconds`` at rest."""
+    world = load_world(WORLDS / "straight.toml")
+    robot = RobotSpec()
+    sim = SimWorld(world, WorldGeometry(world), robot, SimConfig(), np.random.default_rng(seed))
+    laser = robot.laser
+    angles = laser.angle_min_rad + laser.angle_increment_rad * np.arange(
+        laser.beams, dtype=np.float64
+    )
+    mounting = (laser.x_m, laser.y_m, laser.yaw_rad)
+    rng = np.random.default_rng(seed)
+    prior = OdometryPrior()
+    slam = Slam(SlamConfig(grid=GridConfig(resolution_m=resolution_m)), prior)
+    pose = np.zeros(3)
+    for k in range(round(seconds * laser.rate_hz)):
+        stamp_s = k / laser.rate_hz
+        prior.add_odometry(stamp_s, np.zeros(3))
+        ranges = noisy_ranges(
+            sim.laser_ranges(), rng, 0.01, 0.0, laser.range_min_m, laser.range_max_m
+        )
+        pose = slam.process(stamp_s, ranges.astype(np.float64), angles, mounting).pose
+    return float(pose[1])
+
+
+def report_standing_drift(seeds: int = 5) -> None:
+    for resolution_m in (0.05, 0.025):
+        drift_cm = np.array([standing_drift_m(resolution_m, seed) for seed in range(seeds)])
+        print(
+            f"standing still 6 s in a 0.30 m duct, grid {resolution_m * 100:.1f} cm: the pose "
+            f"wanders {np.abs(drift_cm).mean() * 100:.2f} cm across the duct on average, "
+            f"{np.abs(drift_cm).max() * 100:.2f} cm at most ({seeds} seeds: "
+            + ", ".join(f"{d * 100:+.2f}" for d in drift_cm)
+            + " cm)"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scans", type=int, help="use only the first N scans of the log")
@@ -112,6 +160,7 @@ def main() -> None:
         print(f"{log} not found: timing skipped")
     for resolution_m in (0.05, 0.02):
         duct_network_memory(args.length, resolution_m)
+    report_standing_drift()
 
 
 if __name__ == "__main__":
