@@ -11,11 +11,12 @@
    scans every 0.1 m along every duct, inserted at the true poses; the figure is the
    bytes of the grid's tiles, and what a dense bounding-box array would take.
 3. Standing still: the robot at rest for 6 s at the start of ``straight.toml`` (a 0.30 m
-   duct, whose walls lie on cell boundaries), scans of the simulated URG-04LX with 1 cm
-   range noise, zero odometry, five seeds: how far the SLAM pose wanders across the
-   duct, at 5 cm and at 2.5 cm. The distance field is read between cell centres, so it
-   is flat over the two cells either side of such a wall: within that band nothing
-   holds the pose, and each scan mapped at the wandered pose moves the walls with it.
+   duct, whose walls lie on cell boundaries), scans of the simulated URG-04LX with the
+   simulation's range noise, zero odometry, the daemon's SLAM profile, five seeds: how
+   far the SLAM pose wanders across the duct, at 5 cm and at 2.5 cm. The distance field
+   is read between cell centres, so it is flat over the two cells either side of such a
+   wall: within that band nothing holds the pose, and each scan mapped at the wandered
+   pose moves the walls with it.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from drivers.sim.raycast import cast_rays, segments_near
 from drivers.sim.world import load_world
 from drivers.sim.worldgen import generate_world
 from drivers.spec import RobotSpec
-from ductd.slam.grid import GridConfig, OccupancyGrid
+from ductd.slam.grid import OccupancyGrid
 from ductd.slam.logs import read_log
 from ductd.slam.pipeline import OdometryPrior, Slam, SlamConfig
 from ductd.slam.replay import default_config
@@ -111,7 +112,8 @@ def standing_drift_m(resolution_m: float, seed: int, seconds: float = 6.0) -> fl
     """The SLAM pose's distance across the duct (m, signed) after ``seconds`` at rest."""
     world = load_world(WORLDS / "straight.toml")
     robot = RobotSpec()
-    sim = SimWorld(world, WorldGeometry(world), robot, SimConfig(), np.random.default_rng(seed))
+    sim_config = SimConfig()
+    sim = SimWorld(world, WorldGeometry(world), robot, sim_config, np.random.default_rng(seed))
     laser = robot.laser
     angles = laser.angle_min_rad + laser.angle_increment_rad * np.arange(
         laser.beams, dtype=np.float64
@@ -119,13 +121,18 @@ def standing_drift_m(resolution_m: float, seed: int, seconds: float = 6.0) -> fl
     mounting = (laser.x_m, laser.y_m, laser.yaw_rad)
     rng = np.random.default_rng(seed)
     prior = OdometryPrior()
-    slam = Slam(SlamConfig(grid=GridConfig(resolution_m=resolution_m)), prior)
+    slam = Slam(default_config("urg", resolution_m), prior)  # the daemon's profile
     pose = np.zeros(3)
     for k in range(round(seconds * laser.rate_hz)):
         stamp_s = k / laser.rate_hz
         prior.add_odometry(stamp_s, np.zeros(3))
         ranges = noisy_ranges(
-            sim.laser_ranges(), rng, 0.01, 0.0, laser.range_min_m, laser.range_max_m
+            sim.laser_ranges(),
+            rng,
+            sim_config.noise.laser_range_std_m,
+            0.0,
+            laser.range_min_m,
+            laser.range_max_m,
         )
         pose = slam.process(stamp_s, ranges.astype(np.float64), angles, mounting).pose
     return float(pose[1])
