@@ -86,13 +86,12 @@ def straight(distance_m: float, paced: float | None) -> None:
     odom_err = math.hypot(odom[-1].x_m - truth[-1].x_m, odom[-1].y_m - truth[-1].y_m)
     stamps = np.array([p.stamp_s for p in truth])
     index = np.minimum(np.searchsorted(stamps, [f.stamp_s for f in fused]), stamps.size - 1)
-    across = max(abs(f.y_m - truth[i].y_m) for f, i in zip(fused, index, strict=True))
-    # along the duct the wheels' bias cancels out and back: the end error alone hides it
-    along = max(abs(f.x_m - truth[i].x_m) for f, i in zip(fused, index, strict=True))
-    turn = max(
-        abs((f.yaw_rad - truth[i].yaw_rad + math.pi) % (2 * math.pi) - math.pi)
-        for f, i in zip(fused, index, strict=True)
-    )
+    # fused minus true (x, y, yaw) at each fused pose's instant; along the duct the
+    # wheels' bias cancels out and back, so the end error alone hides it
+    true_xyt = np.array([(p.x_m, p.y_m, p.yaw_rad) for p in truth])[index]
+    error = np.array([(f.x_m, f.y_m, f.yaw_rad) for f in fused]) - true_xyt
+    along, across = np.abs(error[:, :2]).max(axis=0)
+    turn = np.abs((error[:, 2] + math.pi) % (2 * math.pi) - math.pi).max()
     how = f"paced x{paced:g}" if paced else "fast-forward"
     print(f"straight duct, {distance_m:g} m out and back ({how})")
     print(f"  phase at the end: {drive.phase} (want done); wall {wall_s:.1f} s")
