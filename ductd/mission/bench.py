@@ -4,15 +4,25 @@
 fast-forward on a unix-socket Zenoh endpoint, the mission until it ends, the run folder
 written, the figures returned. ``bench_explore`` runs both explorers over a set of worlds
 (the bundled ones and generated networks) and prints a comparison table.
+
+With ``--seeds N`` each mission is run with the simulation's seeds 1 to N (its sensor
+noise and slip) and a line per world and explorer sums them up (``seed_summary``). One
+run per world says little about a change to the robot's behaviour: a mission is chaotic,
+a millimetre more or less in one manoeuvre sends the robot down another branch first and
+the SLAM builds another map (escape legs driven 1 mm further took ``y_junction`` from 99.4 to
+80.9 % explored, while ``t_junction`` and ``gen-loop-50`` stayed the same).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import statistics
 import tempfile
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from drivers.sim.config import SimConfig
 from drivers.sim.world import World, load_world
@@ -116,6 +126,27 @@ def table_row(figures: MissionFigures) -> str:
     )
 
 
+def seed_summary(reports: list[dict[str, Any]]) -> str:
+    """One line for the runs of a world and explorer with several seeds: how many
+    outcomes of each kind, the explored fraction's least, median and largest, the
+    collisions and falls over all runs, and the largest return error."""
+    if not reports:
+        raise ValueError("no runs to sum up")
+    explored = [100.0 * float(r["explored_fraction"]) for r in reports]
+    outcomes = Counter(str(r["outcome"]) for r in reports)
+    kinds = ", ".join(f"{n} {outcome}" for outcome, n in sorted(outcomes.items()))
+    collisions = sum(int(r["collisions"]) for r in reports)
+    falls = sum(int(r["falls"]) for r in reports)
+    worst_return = max(float(r["return_error_m"]) for r in reports)
+    first = reports[0]
+    return (
+        f"{first['world']:<16} {first['explorer']:<9} {len(reports)} seeds: {kinds}; "
+        f"explored {min(explored):.1f} / {statistics.median(explored):.1f} / "
+        f"{max(explored):.1f} % (least / median / most); {collisions} collisions, "
+        f"{falls} falls; return error at most {worst_return:.3f} m"
+    )
+
+
 def _named_world(path: Path) -> BenchWorld:
     """A world file, or one of the generated networks by name (``gen-tree-40``, ...)."""
     if not path.exists():
@@ -135,12 +166,29 @@ def bench_explore(args: argparse.Namespace) -> int:
     explorers = [args.explorer] if args.explorer else list(EXPLORERS)
     out_root = args.out or Path(tempfile.mkdtemp(prefix="ductd-bench-explore-"))
     robot = load_robot_config(args.config)
+    seeds = range(1, args.seeds + 1)
     print(f"run folders under {out_root}\n{HEADER}", flush=True)
+    summaries = []
     for bench in worlds:
         for explorer in explorers:
-            out_dir = out_root / f"{bench.world.name}-{explorer}"
-            figures = run_mission(
-                bench.world, out_dir, explorer=explorer, robot=robot, timeout_s=args.timeout
-            )
-            print(table_row(figures) + ("  (tree)" if bench.tree else ""), flush=True)
+            reports = []
+            for seed in seeds:
+                name = f"{bench.world.name}-{explorer}" + (f"-seed{seed}" if len(seeds) > 1 else "")
+                figures = run_mission(
+                    bench.world,
+                    out_root / name,
+                    explorer=explorer,
+                    robot=robot,
+                    sim=SimConfig(fast_forward=True, seed=seed),
+                    timeout_s=args.timeout,
+                )
+                notes = ("  (tree)" if bench.tree else "") + (
+                    f"  (seed {seed})" if len(seeds) > 1 else ""
+                )
+                print(table_row(figures) + notes, flush=True)
+                reports.append(figures.report)
+            if len(seeds) > 1:
+                summaries.append(seed_summary(reports))
+    if summaries:
+        print("\n" + "\n".join(summaries), flush=True)
     return 0
