@@ -17,6 +17,15 @@
    is read between cell centres, so it is flat over the two cells either side of such a
    wall: within that band nothing holds the pose, and each scan mapped at the wandered
    pose moves the walls with it.
+4. Driving towards a far end wall: from the start of ``straight.toml`` 2.5 m towards its
+   far end (5.7 m away: it comes into the laser's range as the robot sets off), 1 cm a
+   scan, *perfect* odometry, the simulation's range noise, the daemon's SLAM profile,
+   five seeds: the SLAM pose's error along the duct at the end. Only that wall holds
+   the pose along the duct, and each scan goes into the local grid at its own match, so
+   the wall the next scans are matched against walks with the pose. (Put into the local
+   grid only every 0.2 m of travel, the scans held the pose to 1 cm over 3.5 m instead of
+   48 cm; in whole missions that gate helped some worlds and sent others' loop closures
+   astray, so the daemon does not use it.)
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ import numpy as np
 from drivers.laser.sim import noisy_ranges
 from drivers.sim.config import SimConfig
 from drivers.sim.geometry import WorldGeometry
-from drivers.sim.physics import SimWorld
+from drivers.sim.physics import Pose2D, SimWorld
 from drivers.sim.raycast import cast_rays, segments_near
 from drivers.sim.world import load_world
 from drivers.sim.worldgen import generate_world
@@ -108,33 +117,55 @@ def duct_network_memory(length_m: float, resolution_m: float, seed: int = 7) -> 
     )
 
 
+@dataclasses.dataclass
+class _DuctRig:
+    """The simulated URG-04LX at the start of ``straight.toml``, with the simulation's
+    range noise, and the daemon's SLAM on an odometry prior."""
+
+    sim: SimWorld
+    noise_std_m: float
+    angles_rad: np.ndarray
+    mounting: tuple[float, float, float]
+    rng: np.random.Generator
+    prior: OdometryPrior
+    slam: Slam
+
+    @classmethod
+    def at_start(cls, seed: int, resolution_m: float = 0.05) -> _DuctRig:
+        world = load_world(WORLDS / "straight.toml")
+        robot = RobotSpec()
+        sim_config = SimConfig()
+        sim = SimWorld(world, WorldGeometry(world), robot, sim_config, np.random.default_rng(seed))
+        laser = robot.laser
+        angles = laser.angle_min_rad + laser.angle_increment_rad * np.arange(
+            laser.beams, dtype=np.float64
+        )
+        prior = OdometryPrior()
+        slam = Slam(default_config("urg", resolution_m), prior)  # the daemon's profile
+        mounting = (laser.x_m, laser.y_m, laser.yaw_rad)
+        noise = sim_config.noise.laser_range_std_m
+        return cls(sim, noise, angles, mounting, np.random.default_rng(seed), prior, slam)
+
+    def scan(self, stamp_s: float, odometry: np.ndarray) -> np.ndarray:
+        """The SLAM pose after a scan at ``stamp_s`` with the odometry pose ``odometry``."""
+        laser = self.sim.robot.laser
+        self.prior.add_odometry(stamp_s, odometry)
+        ranges = noisy_ranges(
+            self.sim.laser_ranges(), self.rng, self.noise_std_m, 0.0,
+            laser.range_min_m, laser.range_max_m,
+        )  # fmt: skip
+        return self.slam.process(
+            stamp_s, ranges.astype(np.float64), self.angles_rad, self.mounting
+        ).pose
+
+
 def standing_drift_m(resolution_m: float, seed: int, seconds: float = 6.0) -> float:
     """The SLAM pose's distance across the duct (m, signed) after ``seconds`` at rest."""
-    world = load_world(WORLDS / "straight.toml")
-    robot = RobotSpec()
-    sim_config = SimConfig()
-    sim = SimWorld(world, WorldGeometry(world), robot, sim_config, np.random.default_rng(seed))
-    laser = robot.laser
-    angles = laser.angle_min_rad + laser.angle_increment_rad * np.arange(
-        laser.beams, dtype=np.float64
-    )
-    mounting = (laser.x_m, laser.y_m, laser.yaw_rad)
-    rng = np.random.default_rng(seed)
-    prior = OdometryPrior()
-    slam = Slam(default_config("urg", resolution_m), prior)  # the daemon's profile
+    rig = _DuctRig.at_start(seed, resolution_m)
+    rate_hz = rig.sim.robot.laser.rate_hz
     pose = np.zeros(3)
-    for k in range(round(seconds * laser.rate_hz)):
-        stamp_s = k / laser.rate_hz
-        prior.add_odometry(stamp_s, np.zeros(3))
-        ranges = noisy_ranges(
-            sim.laser_ranges(),
-            rng,
-            sim_config.noise.laser_range_std_m,
-            0.0,
-            laser.range_min_m,
-            laser.range_max_m,
-        )
-        pose = slam.process(stamp_s, ranges.astype(np.float64), angles, mounting).pose
+    for k in range(round(seconds * rate_hz)):
+        pose = rig.scan(k / rate_hz, np.zeros(3))
     return float(pose[1])
 
 
@@ -148,6 +179,31 @@ def report_standing_drift(seeds: int = 5) -> None:
             + ", ".join(f"{d * 100:+.2f}" for d in drift_cm)
             + " cm)"
         )
+
+
+def far_wall_drift_m(seed: int, distance_m: float = 2.5, step_m: float = 0.01) -> float:
+    """The SLAM pose's error along the duct (m, signed) after driving ``distance_m``
+    towards the far end of ``straight.toml`` with perfect odometry."""
+    rig = _DuctRig.at_start(seed)
+    start = rig.sim.pose
+    rate_hz = rig.sim.robot.laser.rate_hz
+    error_m = 0.0
+    for k, travelled_m in enumerate(np.arange(0.0, distance_m + 1e-9, step_m)):
+        rig.sim.pose = Pose2D(start.x + float(travelled_m), start.y, start.yaw)
+        pose = rig.scan(k / rate_hz, np.array([travelled_m, 0.0, 0.0]))
+        error_m = float(pose[0] - travelled_m)
+    return error_m
+
+
+def report_far_wall_drift(seeds: int = 5) -> None:
+    errors = np.array([far_wall_drift_m(seed) for seed in range(seeds)])
+    print(
+        "driving 2.5 m towards a duct's far end wall with perfect odometry: the pose is "
+        f"{errors.mean() * 100:+.1f} cm off along the duct on average, "
+        f"{np.abs(errors).max() * 100:.1f} cm at most ({seeds} seeds: "
+        + ", ".join(f"{e * 100:+.1f}" for e in errors)
+        + " cm)"
+    )
 
 
 def main() -> None:
@@ -168,6 +224,7 @@ def main() -> None:
     for resolution_m in (0.05, 0.02):
         duct_network_memory(args.length, resolution_m)
     report_standing_drift()
+    report_far_wall_drift()
 
 
 if __name__ == "__main__":
