@@ -69,17 +69,6 @@ RESUME_AUTO = "auto"
 NOT_RUNNING = {"starting", "manual", "idle", "paused"}
 
 
-def _positive_int(text: str) -> int:
-    """An argparse type: a whole number of at least 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", type=Path, default=CONFIG_DIR / "robot.toml", help="robot config (TOML)"
@@ -196,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     bexp.add_argument("--out", type=Path, help="folder for the run folders (default: a temp)")
     bexp.add_argument(
         "--seeds",
-        type=_positive_int,
+        type=resolution_bench.at_least_one("seeds"),
         default=1,
         help="run each mission with the simulation's seeds 1 to N and sum them up (default 1)",
     )

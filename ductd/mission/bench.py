@@ -166,14 +166,14 @@ def bench_explore(args: argparse.Namespace) -> int:
     explorers = [args.explorer] if args.explorer else list(EXPLORERS)
     out_root = args.out or Path(tempfile.mkdtemp(prefix="ductd-bench-explore-"))
     robot = load_robot_config(args.config)
-    seeds = range(1, args.seeds + 1)
+    several = args.seeds > 1
     print(f"run folders under {out_root}\n{HEADER}", flush=True)
     summaries = []
     for bench in worlds:
         for explorer in explorers:
             reports = []
-            for seed in seeds:
-                name = f"{bench.world.name}-{explorer}" + (f"-seed{seed}" if len(seeds) > 1 else "")
+            for seed in range(1, args.seeds + 1):
+                name = f"{bench.world.name}-{explorer}" + (f"-seed{seed}" if several else "")
                 figures = run_mission(
                     bench.world,
                     out_root / name,
@@ -182,12 +182,10 @@ def bench_explore(args: argparse.Namespace) -> int:
                     sim=SimConfig(fast_forward=True, seed=seed),
                     timeout_s=args.timeout,
                 )
-                notes = ("  (tree)" if bench.tree else "") + (
-                    f"  (seed {seed})" if len(seeds) > 1 else ""
-                )
+                notes = ("  (tree)" if bench.tree else "") + (f"  (seed {seed})" if several else "")
                 print(table_row(figures) + notes, flush=True)
                 reports.append(figures.report)
-            if len(seeds) > 1:
+            if several:
                 summaries.append(seed_summary(reports))
     if summaries:
         print("\n" + "\n".join(summaries), flush=True)

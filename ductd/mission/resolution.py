@@ -895,14 +895,14 @@ def _resolutions_arg(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _at_least_one(what: str) -> Callable[[str], int]:
+def at_least_one(what: str) -> Callable[[str], int]:
+    """An argparse type for a count ``what``: a whole number of at least 1."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{what} must be a whole number, got {text!r}"
-            ) from None
+            raise argparse.ArgumentTypeError(f"{what}: not a whole number: {text!r}") from None
         if value < 1:
             raise argparse.ArgumentTypeError(f"{what} must be at least 1, got {value}")
         return value
@@ -933,7 +933,7 @@ def add_bench_parser(bench_subparsers: argparse._SubParsersAction[argparse.Argum
     )
     p.add_argument("--world", type=Path, default=DEFAULT_WORLD, help="world file (default: l_bend)")
     p.add_argument(
-        "--runs", type=_at_least_one("runs"), default=DEFAULT_RUNS, help="runs per resolution"
+        "--runs", type=at_least_one("runs"), default=DEFAULT_RUNS, help="runs per resolution"
     )
     p.add_argument(
         "--resolutions",
@@ -942,7 +942,7 @@ def add_bench_parser(bench_subparsers: argparse._SubParsersAction[argparse.Argum
         help="costmap resolutions in cm, e.g. 1,5,10 (default: 1..10)",
     )
     p.add_argument(
-        "--jobs", type=_at_least_one("jobs"), default=1, help="runs in parallel (processes)"
+        "--jobs", type=at_least_one("jobs"), default=1, help="runs in parallel (processes)"
     )
     p.add_argument(
         "--timeout", type=_positive_s, default=DEFAULT_TIMEOUT_S, help="per mission, simulated s"
