@@ -21,11 +21,14 @@
    far end (5.7 m away: it comes into the laser's range as the robot sets off), 1 cm a
    scan, *perfect* odometry, the simulation's range noise, the daemon's SLAM profile,
    five seeds: the SLAM pose's error along the duct at the end. Only that wall holds
-   the pose along the duct, and each scan goes into the local grid at its own match, so
-   the wall the next scans are matched against walks with the pose. (Put into the local
-   grid only every 0.2 m of travel, the scans held the pose to 1 cm over 3.5 m instead of
-   48 cm; in whole missions that gate helped some worlds and sent others' loop closures
-   astray, so the daemon does not use it.)
+   the pose along the duct, but once it makes the along-duct direction count, the side
+   walls' points far ahead, seen at grazing incidence and without a scan normal, pull the
+   matcher's step along the duct by their raw distance-field gradient (a rasterised
+   wall's staircase, gaps the grazing beams cleared); the match's covariance, from scan
+   normals only, does not see it, and the end wall is mapped closer scan by scan. (Put
+   into the local grid only every 0.2 m of travel, the scans held the pose to 1 cm over
+   3.5 m instead of 48 cm; in whole missions that gate helped some worlds and sent
+   others' loop closures astray, so the daemon does not use it.)
 """
 
 from __future__ import annotations
