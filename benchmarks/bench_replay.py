@@ -79,17 +79,18 @@ def _percent(value: float | None) -> str:
 def summary(rows: list[Row]) -> str:
     """Means over the runs, the least explored run, how many reach ``EXPLORED_TARGET``."""
     n = len(rows)
+    mean_mm = sum(r.mean_mm for r in rows) / n
+    p95_mm = sum(r.p95_mm for r in rows) / n
+    heading_mrad = sum(r.heading_mrad for r in rows) / n
     explored = [r.explored for r in rows if r.explored is not None]
     reached = sum(e >= EXPLORED_TARGET for e in explored)
     least = f"{100 * min(explored):.1f} %" if explored else "-"
     mean_explored = f"{100 * sum(explored) / len(explored):.2f} %" if explored else "-"
     return (
-        f"{n} run{'s' if n != 1 else ''}: mean error "
-        f"{sum(r.mean_mm for r in rows) / n:.1f} mm, p95 {sum(r.p95_mm for r in rows) / n:.1f} mm, "
-        f"heading rms "
-        f"{sum(r.heading_mrad for r in rows) / n:.2f} mrad; explored {mean_explored} on "
-        f"average, least {least}, {reached} of {len(explored)} at "
-        f"{100 * EXPLORED_TARGET:.0f} % or more; {sum(r.cpu_s for r in rows):.0f} s of processor"
+        f"{n} run{'s' if n != 1 else ''}: mean error {mean_mm:.1f} mm, p95 {p95_mm:.1f} mm, "
+        f"heading rms {heading_mrad:.2f} mrad; explored {mean_explored} on average, least "
+        f"{least}, {reached} of {len(explored)} at {100 * EXPLORED_TARGET:.0f} % or more; "
+        f"{sum(r.cpu_s for r in rows):.0f} s of processor"
     )
 
 
@@ -132,6 +133,8 @@ def main() -> int:
     earlier = load_rows(args.against) if args.against is not None else None
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    if args.save is not None and not args.save.parent.is_dir():
+        parser.error(f"--save: no folder {args.save.parent} (checked before the replays)")
     for run in args.runs:
         if not (run / "recording").is_dir() or not (run / "trajectory.csv").is_file():
             parser.error(f"{run}: no recording/ or trajectory.csv (a run folder of ductd sim?)")
